@@ -1,0 +1,35 @@
+"""Benchmarks behind ``rtobjax bench`` (never run by the test-suite).
+
+Each section is a module of this package with a ``run(quick: bool) -> str``
+function that measures and returns a Markdown report (tables with the
+machine, the command and the numbers). Sections are imported lazily so that
+one section's optional dependency (scipy, python-control) is needed only when
+it runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import platform
+
+#: section name -> module (relative to this package)
+SECTIONS: dict[str, str] = {
+    "core": ".core",
+}
+
+
+def machine() -> str:
+    """One line describing the host and the JAX backend."""
+    import jax
+
+    devs = jax.devices()
+    return (
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
+        f"jax {jax.__version__} on {devs[0].platform} x{len(devs)}"
+    )
+
+
+def run(section: str, quick: bool = False) -> str:
+    mod = importlib.import_module(SECTIONS[section], __name__)
+    return mod.run(quick=quick)

@@ -1,0 +1,42 @@
+"""The ``rtobjax`` command line. Each sub-command lives in its own module
+(``cli_*.py``) and only consumes library results; this module wires them up
+and turns every input error into one line on stderr with exit status 2."""
+
+from __future__ import annotations
+
+import sys
+
+import click
+
+from . import __version__
+from .errors import InputError
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="rtobjax")
+def cli():
+    """Stability atlases of RTOB/DOB force controllers (JAX)."""
+
+
+def _register():
+    from . import cli_bench  # noqa: F401  (each module adds its commands to `cli`)
+
+
+def main(argv=None):
+    """Entry point: one-line errors, exit 2 on bad input."""
+    _register()
+    try:
+        rv = cli.main(args=argv, prog_name="rtobjax", standalone_mode=False)
+    except InputError as e:
+        click.echo(f"rtobjax: error: {e}", err=True)
+        sys.exit(2)
+    except click.exceptions.Abort:
+        click.echo("rtobjax: aborted", err=True)
+        sys.exit(130)
+    except click.ClickException as e:
+        msg = " ".join(e.format_message().split())
+        click.echo(f"rtobjax: error: {msg}", err=True)
+        sys.exit(e.exit_code if e.exit_code else 2)
+    if isinstance(rv, int) and rv:
+        sys.exit(rv)
+    return rv

@@ -1,0 +1,118 @@
+"""The closed loop of the paper (Fig. 3) in state-space and polynomial form.
+
+States ``x = (theta, omega, x_d, x_r)``: motor angle [rad], speed [rad/s], and
+the low-pass filter states of the DOB and RTOB [N m], with
+``tau_dis_hat = x_d - J_n g_d omega`` and ``tau_ext_hat = x_r - J_n g_r omega``::
+
+    theta' = omega
+    omega' = (K_t i - B omega - K_env theta) / J
+    x_d'   = -g_d x_d + g_d (K_tn i + J_n g_d omega)                 (paper eq. 1)
+    x_r'   = -g_r x_r + g_r (K_tn i + J_n g_r omega - B_n omega)      (RTOB)
+    i      = (J_n/K_tn) K_p (tau_cmd - tau_ext_hat) + tau_dis_hat / K_tn
+
+Input ``tau_cmd`` [N m], output ``tau_ext_hat`` [N m].
+
+With ``kappa = K_t/K_tn``, ``dJ = J - kappa J_n`` and ``dB = B - kappa B_n`` the
+characteristic polynomial (``J det(sI - A)``) is ``D0(s) + N(s)`` where
+
+    D0(s) = J s^4 + (B + J g_r + kappa J_n g_d) s^3
+            + (B g_r + kappa J_n g_d g_r + K_env) s^2 + K_env g_r s
+    N(s)  = K_p J_n g_r (s + g_d) (dJ s^2 + dB s + K_env)
+
+and ``N(s)`` is also the numerator of ``tau_ext_hat / tau_cmd``. In the paper's
+case (``J_n = J``, ``K_tn = K_t``, ``B_n = 0``) these are exactly the paper's
+eq. (4) coefficients; ``tests/test_model.py`` re-derives both with sympy.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from .params import Params
+
+__all__ = ["CharPoly", "char_poly", "char_poly_kp", "numerator", "state_space"]
+
+
+class CharPoly(NamedTuple):
+    """Quartic ``a4 s^4 + a3 s^3 + a2 s^2 + a1 s + a0`` (``J det(sI - A)``).
+
+    Each coefficient has the parameters' broadcast shape. Names follow the
+    paper's eq. (4): ``a4 = A``, ``a3 = B'``, ``a2 = C``, ``a1 = D``, ``a0 = E``.
+    """
+
+    a4: jnp.ndarray
+    a3: jnp.ndarray
+    a2: jnp.ndarray
+    a1: jnp.ndarray
+    a0: jnp.ndarray
+
+
+def _mismatch(p: Params):
+    kappa = p.K_t / p.K_tn
+    return kappa, p.J - kappa * p.J_n, p.B - kappa * p.B_n
+
+
+def char_poly_kp(p: Params) -> tuple[CharPoly, CharPoly]:
+    """The coefficients split as ``a_k = p_k + K_p q_k`` (they are affine in K_p).
+
+    Returns ``(P, Q)``; ``P`` is the loop without force feedback (``D0``),
+    ``Q`` is ``N(s) / K_p``. Used for the exact ``max_stable_K_p``.
+    """
+    kappa, dJ, dB = _mismatch(p)
+    zero = jnp.zeros_like(p.J * p.g_r)
+    P = CharPoly(
+        a4=p.J + zero,
+        a3=p.B + p.J * p.g_r + kappa * p.J_n * p.g_d,
+        a2=p.B * p.g_r + kappa * p.J_n * p.g_d * p.g_r + p.K_env,
+        a1=p.K_env * p.g_r + zero,
+        a0=zero,
+    )
+    w = p.J_n * p.g_r
+    Q = CharPoly(
+        a4=zero,
+        a3=w * dJ,
+        a2=w * (dB + p.g_d * dJ),
+        a1=w * (p.g_d * dB + p.K_env),
+        a0=w * p.g_d * p.K_env,
+    )
+    return P, Q
+
+
+def char_poly(p: Params) -> CharPoly:
+    """Closed-loop characteristic polynomial; the paper's eq. (4)/(5) denominator."""
+    P, Q = char_poly_kp(p)
+    return CharPoly(*(pk + p.K_p * qk for pk, qk in zip(P, Q)))
+
+
+def numerator(p: Params) -> tuple[jnp.ndarray, ...]:
+    """Numerator ``(n3, n2, n1, n0)`` of ``tau_ext_hat / tau_cmd`` (same scaling
+    as :func:`char_poly`). In the paper's case ``n3 = 0`` and ``(n2, n1, n0)``
+    are eq. (4)'s ``(a, b, c)``."""
+    _, Q = char_poly_kp(p)
+    return tuple(p.K_p * q for q in Q[1:])
+
+
+def state_space(p: Params):
+    """``(A, b, c, d)`` of the loop at one point (scalar fields).
+
+    ``A``: (4, 4), ``b``: (4,), ``c``: (4,), ``d``: scalar, with
+    ``x' = A x + b tau_cmd`` and ``tau_ext_hat = c . x``. Use ``jax.vmap`` for a
+    batch.
+    """
+    # i = k_w omega + k_d x_d + k_r x_r + k_c tau_cmd
+    k_c = p.J_n * p.K_p / p.K_tn
+    k_w = (p.J_n * p.K_p * p.J_n * p.g_r - p.J_n * p.g_d) / p.K_tn
+    k_d = 1.0 / p.K_tn
+    k_r = -k_c
+    bi = jnp.stack([0.0 * k_c, p.K_t / p.J, p.g_d * p.K_tn, p.g_r * p.K_tn])
+    ki = jnp.stack([0.0 * k_c, k_w, k_d, k_r])
+    A0 = jnp.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0] * 4])
+    A0 = A0.at[1, 0].set(-p.K_env / p.J).at[1, 1].set(-p.B / p.J)
+    A0 = A0.at[2, 1].set(p.g_d * p.J_n * p.g_d).at[2, 2].set(-p.g_d)
+    A0 = A0.at[3, 1].set(p.g_r * (p.J_n * p.g_r - p.B_n)).at[3, 3].set(-p.g_r)
+    A = A0 + jnp.outer(bi, ki)
+    b = bi * k_c
+    c = jnp.stack([0.0 * k_c, -p.J_n * p.g_r, 0.0 * k_c, 1.0 + 0.0 * k_c])
+    return A, b, c, jnp.zeros_like(k_c)

@@ -1,0 +1,288 @@
+"""Stability of the closed loop: the paper's criterion, full Routh-Hurwitz,
+poles, margins.
+
+For the quartic ``a4 s^4 + a3 s^3 + a2 s^2 + a1 s + a0`` (``a4 = J > 0``) the
+Routh array's first column is ``a4, a3, f1, c1, a0`` with
+
+    f1 = (a3 a2 - a4 a1) / a3          (the paper's eq. (3))
+    c1 = (f1 a1 - a3 a0) / f1 = Delta3 / H2
+
+where ``H2 = a3 a2 - a4 a1`` and ``Delta3 = a1 H2 - a3^2 a0`` are the Hurwitz
+determinants. The loop is stable iff every coefficient is > 0, ``f1 > 0`` and
+``c1 > 0`` (Routh 1877; e.g. Ogata, Modern Control Engineering, 5.6). The paper
+states only ``f1 > 0``.
+
+Numerical tolerance (``MARGINAL_RTOL``): each Hurwitz quantity is a sum of
+products of the parameters; its rounding error is bounded by a small multiple
+of eps times the sum of the absolute values of its terms. A point is flagged
+``marginal`` when some quantity that decides its verdict is within
+``MARGINAL_RTOL`` (1e-9, i.e. ~4.5e6 eps, far above the rounding bound and
+far below any physically meaningful margin) of zero relative to that sum:
+there, the verdict may flip under rounding of the *inputs* and should not be
+trusted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import jax
+import jax.numpy as jnp
+
+from .model import CharPoly, char_poly, char_poly_kp, numerator
+from .params import FIELDS, NONNEGATIVE_FIELDS, POSITIVE_FIELDS, Params, validate
+from .roots import quadratic_roots, quartic_factors, quartic_roots
+
+__all__ = [
+    "MARGINAL_RTOL",
+    "METRICS",
+    "analyze",
+    "analyze_point",
+    "poles",
+    "routh",
+    "routh_stable",
+    "max_stable_K_p",
+    "minimum_phase",
+]
+
+MARGINAL_RTOL = 1e-9
+
+#: Keys of :func:`analyze` and their units.
+METRICS: dict[str, str] = {
+    "f1": "N m s / rad (eq. 3 scaling)",
+    "stable_paper": "bool",
+    "routh_c1": "N m / rad (eq. 4 scaling)",
+    "stable": "bool",
+    "spectral_abscissa": "1/s",
+    "damping_ratio": "1",
+    "natural_frequency": "rad/s",
+    "marginal": "bool",
+    "max_stable_K_p": "1/(kg m^2)",
+    "minimum_phase": "bool",
+    "valid": "bool",
+}
+
+
+def _valid(p: Params):
+    ok = jnp.array(True)
+    for name in FIELDS:
+        v = getattr(p, name)
+        ok = ok & jnp.isfinite(v)
+        if name in POSITIVE_FIELDS:
+            ok = ok & (v > 0)
+        elif name in NONNEGATIVE_FIELDS:
+            ok = ok & (v >= 0)
+    return ok
+
+
+def routh(c: CharPoly):
+    """Routh-Hurwitz quantities of one quartic: ``(f1, c1, stable, paper, margin)``
+    where ``margin`` is the smallest relative size (see module docstring) of the
+    quantities that decide the verdict."""
+    a4, a3, a2, a1, a0 = c
+    H2 = a3 * a2 - a4 * a1
+    D3 = a1 * H2 - a3 * a3 * a0
+    f1 = H2 / a3
+    c1 = D3 / H2
+    coef_pos = (a3 > 0) & (a2 > 0) & (a1 > 0) & (a0 > 0)
+    stable = coef_pos & (H2 > 0) & (D3 > 0)
+    paper = f1 > 0
+    # relative sizes against the sum of absolute terms
+    rH2 = jnp.abs(H2) / (jnp.abs(a3 * a2) + jnp.abs(a4 * a1) + 1e-300)
+    rD3 = jnp.abs(D3) / (jnp.abs(a1 * a3 * a2) + jnp.abs(a1 * a4 * a1) + jnp.abs(a3 * a3 * a0) + 1e-300)
+    return f1, c1, stable, paper, jnp.minimum(rH2, rD3)
+
+
+def routh_stable(p: Params):
+    """The full Routh-Hurwitz verdict alone (bool, parameters' shape); the fast path."""
+    return routh(char_poly(p))[2]
+
+
+def _coef_margin(P: CharPoly, Q: CharPoly, K_p):
+    # relative size of each coefficient a_k = p_k + K_p q_k against |p_k| + |K_p q_k|
+    m = jnp.inf
+    for pk, qk in zip(P[:4], Q[:4]):
+        num = pk + K_p * qk
+        m = jnp.minimum(m, jnp.abs(num) / (jnp.abs(pk) + jnp.abs(K_p * qk) + 1e-300))
+    return m
+
+
+def max_stable_K_p(p: Params):
+    """Supremum of the K_p > 0 that make the loop stable, the other parameters
+    fixed: ``inf`` where every large K_p is stable, 0 where no K_p > 0 is.
+
+    Exact up to root-finding: the coefficients are affine in K_p, so ``H2`` is
+    a quadratic and ``Delta3`` a cubic in K_p. Their positive real roots and
+    those of the coefficients split (0, inf) into at most 10 intervals on each
+    of which the verdict is constant; it is evaluated at one point inside each.
+    """
+    P, Q = char_poly_kp(p)
+    a4 = P.a4
+    # H2(k) = (p3 + k q3)(p2 + k q2) - a4 (p1 + k q1) = h2 k^2 + h1 k + h0
+    h2 = Q.a3 * Q.a2
+    h1 = P.a3 * Q.a2 + Q.a3 * P.a2 - a4 * Q.a1
+    h0 = P.a3 * P.a2 - a4 * P.a1
+    # Delta3(k) = a1 H2 - a3^2 a0, with a0 = k q0
+    d3 = Q.a1 * h2 - Q.a3 * Q.a3 * Q.a0
+    d2 = Q.a1 * h1 + P.a1 * h2 - 2.0 * P.a3 * Q.a3 * Q.a0
+    d1 = Q.a1 * h0 + P.a1 * h1 - P.a3 * P.a3 * Q.a0
+    d0 = P.a1 * h0
+    cands = [_safe_neg_ratio(P[k], Q[k]) for k in range(1, 5)]
+    cands += _quadratic_real_roots(h2, h1, h0)
+    cands += _cubic_real_roots(d3, d2, d1, d0)
+    inf = jnp.inf
+    b = jnp.sort(jnp.stack([jnp.where((c > 0) & jnp.isfinite(c), c, inf) for c in cands]))
+    lo = jnp.concatenate([jnp.zeros(1), b])
+    hi = jnp.concatenate([b, jnp.full(1, inf)])
+    mid = jnp.where(jnp.isfinite(hi), 0.5 * (lo + hi), 2.0 * lo + 1.0)
+    mid = jnp.where(jnp.isfinite(lo), mid, inf)
+
+    def stable_at(k):
+        return routh(CharPoly(*(pk + k * qk for pk, qk in zip(P, Q))))[2]
+
+    st = jax.vmap(stable_at)(mid) & jnp.isfinite(mid)
+    # right end of the last stable interval
+    last = jnp.max(jnp.where(st, hi, -1.0))
+    return jnp.where(last < 0, 0.0, last)
+
+
+def _safe_neg_ratio(pk, qk):
+    ok = qk != 0
+    return jnp.where(ok, -pk / jnp.where(ok, qk, 1.0), jnp.inf)
+
+
+def _quadratic_real_roots(a, b, c):
+    # real roots of a k^2 + b k + c (a may be 0); non-real -> inf
+    disc = b * b - 4.0 * a * c
+    sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+    q = -0.5 * (b + jnp.where(b >= 0, 1.0, -1.0) * sq)
+    r1 = jnp.where(a != 0, q / jnp.where(a != 0, a, 1.0), _safe_neg_ratio(c, b))
+    r2 = jnp.where(q != 0, c / jnp.where(q != 0, q, 1.0), jnp.inf)
+    r2 = jnp.where(a != 0, r2, jnp.inf)
+    bad = (disc < 0) & (a != 0)
+    return [jnp.where(bad, jnp.inf, r1), jnp.where(bad, jnp.inf, r2)]
+
+
+def _cubic_real_roots(a, b, c, d):
+    # real roots of a k^3 + b k^2 + c k + d via the quartic solver on k * cubic
+    # (one extra root at 0, dropped by the k > 0 filter), each polished by Newton
+    a_ = jnp.where(a != 0, a, 1.0)
+    f = quartic_factors(a_, b, c, d, jnp.zeros_like(d))
+    roots = []
+    for al, be in ((f.al1, f.be1), (f.al2, f.be2)):
+        re1, im1, re2, _ = quadratic_roots(al, be)
+        roots += [jnp.where(im1 == 0, re1, jnp.inf), jnp.where(im1 == 0, re2, jnp.inf)]
+    out = []
+    for r in roots:
+        for _ in range(2):
+            fr = ((a * r + b) * r + c) * r + d
+            dfr = (3.0 * a * r + 2.0 * b) * r + c
+            ok = (dfr != 0) & jnp.isfinite(r)
+            step = jnp.where(ok, fr / jnp.where(ok, dfr, 1.0), 0.0)
+            r = r - jnp.where(jnp.isfinite(step), step, 0.0)
+        out.append(jnp.where(a != 0, r, jnp.inf))
+    # a == 0: the cubic is a quadratic
+    q = _quadratic_real_roots(b, c, d)
+    out[0] = jnp.where(a != 0, out[0], q[0])
+    out[1] = jnp.where(a != 0, out[1], q[1])
+    return out
+
+
+def minimum_phase(p: Params):
+    """Whether all zeros of ``tau_ext_hat / tau_cmd`` are in the open left half
+    plane. The numerator factors as ``K_p J_n g_r (s + g_d)(dJ s^2 + dB s + K_env)``
+    (see :mod:`rtobjax.model`), so this is a sign test, exact in floating point
+    when nominal equals actual (``dJ = dB = 0`` exactly)."""
+    kappa = p.K_t / p.K_tn
+    dJ = p.J - kappa * p.J_n
+    dB = p.B - kappa * p.B_n
+    K = p.K_env
+    quad = jnp.where(
+        dJ != 0,
+        ((dJ > 0) & (dB > 0) & (K > 0)) | ((dJ < 0) & (dB < 0) & (K < 0)),
+        jnp.where(dB != 0, (K / jnp.where(dB != 0, dB, 1.0)) > 0, K != 0),
+    )
+    return quad & (p.K_p > 0)
+
+
+def analyze_point(p: Params) -> dict[str, jnp.ndarray]:
+    """:func:`analyze` for one point (scalar fields); vmap this."""
+    valid = _valid(p)
+    c = char_poly(p)
+    f1, c1, stable, paper, margin = routh(c)
+    P, Q = char_poly_kp(p)
+    margin = jnp.minimum(margin, _coef_margin(P, Q, p.K_p))
+    f = quartic_factors(*c, iters=3)
+    # per factor: spectral abscissa, min damping, modulus of the dominant root
+    best_re, zeta, wn = -jnp.inf, jnp.inf, jnp.nan
+    for al, be in ((f.al1, f.be1), (f.al2, f.be2)):
+        re1, im1, re2, _ = quadratic_roots(al, be)
+        for re in (re1, re2):
+            mod = jnp.where(im1 != 0, jnp.sqrt(jnp.abs(be)), jnp.abs(re))
+            z = jnp.where(mod > 0, -re / jnp.where(mod > 0, mod, 1.0), 0.0)
+            zeta = jnp.minimum(zeta, z)
+            wn = jnp.where(re > best_re, mod, wn)
+            best_re = jnp.maximum(best_re, re)
+    nan = jnp.nan
+    out = {
+        "f1": f1,
+        "stable_paper": paper,
+        "routh_c1": c1,
+        "stable": stable,
+        "spectral_abscissa": best_re,
+        "damping_ratio": zeta,
+        "natural_frequency": wn,
+        "marginal": margin < MARGINAL_RTOL,
+        "max_stable_K_p": max_stable_K_p(p),
+        "minimum_phase": minimum_phase(p),
+    }
+    out = {
+        k: (v & valid) if v.dtype == jnp.bool_ else jnp.where(valid, v, nan) for k, v in out.items()
+    }
+    out["valid"] = valid
+    return out
+
+
+def _flat_params(params: Params):
+    shape = params.shape
+    leaves = [jnp.broadcast_to(jnp.asarray(v, dtype=float), shape).reshape(-1) for v in params]
+    return Params(*leaves), shape
+
+
+@jax.jit
+def _analyze_flat(p: Params):
+    return jax.vmap(analyze_point)(p)
+
+
+@jax.jit
+def _poles_flat(p: Params):
+    return jax.vmap(lambda q: quartic_roots(*char_poly(q), iters=3))(p)
+
+
+def analyze(params: Params) -> Mapping[str, jnp.ndarray]:
+    """Stability report of the loop at every point of ``params``.
+
+    Returns a dict of arrays of the parameters' broadcast shape:
+    ``f1`` (paper eq. 3), ``stable_paper`` (f1 > 0), ``routh_c1`` (s^1 Routh
+    element), ``stable`` (full Routh-Hurwitz), ``spectral_abscissa`` [1/s],
+    ``damping_ratio`` (min over poles, -Re/|s|), ``natural_frequency`` [rad/s]
+    (|s| of the pole with the largest real part), ``marginal`` (verdict within
+    ``MARGINAL_RTOL`` of flipping), ``max_stable_K_p``, ``minimum_phase``,
+    ``valid``.
+
+    Concrete bad input raises ``ValueError`` naming the field; inside ``jit`` or
+    ``vmap`` (traced values) bad points get ``valid = False``, NaN floats and
+    False booleans instead.
+    """
+    validate(params)
+    flat, shape = _flat_params(params)
+    out = _analyze_flat(flat)
+    return {k: v.reshape(shape) for k, v in out.items()}
+
+
+def poles(params: Params) -> jnp.ndarray:
+    """Closed-loop poles, shape ``params.shape + (4,)`` complex, sorted by
+    descending real part. Computed in jnp (no LAPACK), so it runs on a GPU."""
+    validate(params)
+    flat, shape = _flat_params(params)
+    return _poles_flat(flat).reshape(shape + (4,))
