@@ -1,0 +1,9 @@
+"""Test configuration: 64-bit floats everywhere, a non-interactive matplotlib."""
+
+import os
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)

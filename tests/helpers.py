@@ -1,0 +1,30 @@
+"""Shared tolerances and reference helpers for the test-suite.
+
+Tolerances (float64, eps = 2.2e-16):
+
+- ``RTOL_COEF = 1e-12``: closed-form polynomial coefficients against a sympy
+  evaluation of det(sI - A); both are sums of a few products, so agreement to
+  ~1e3 eps is expected.
+- ``RTOL_ROOT = 1e-9``: a pole against numpy's ``np.roots`` / ``eigvals``
+  (relative to the pole's modulus); LAPACK's own error on companion matrices
+  whose roots span 1e-3..1e6 is ~1e-12, so this leaves room for both.
+- ``RTOL_TRAJ = 1e-8``: linear trajectories against an expm/lsim reference.
+"""
+
+import numpy as np
+
+RTOL_COEF = 1e-12
+RTOL_ROOT = 1e-9
+RTOL_TRAJ = 1e-8
+
+
+def log_uniform(rng: np.random.Generator, lo: float, hi: float, n: int) -> np.ndarray:
+    """``n`` samples log-uniform on [lo, hi]."""
+    return 10.0 ** rng.uniform(np.log10(lo), np.log10(hi), n)
+
+
+def match_roots(got: np.ndarray, ref: np.ndarray) -> float:
+    """Largest relative distance from each reference root to its nearest
+    computed root (order-free comparison)."""
+    got = np.asarray(got).ravel()
+    return max(float(np.min(np.abs(got - r)) / max(abs(r), 1e-300)) for r in np.asarray(ref).ravel())
