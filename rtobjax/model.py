@@ -101,18 +101,21 @@ def state_space(p: Params):
     ``x' = A x + b tau_cmd`` and ``tau_ext_hat = c . x``. Use ``jax.vmap`` for a
     batch.
     """
-    # i = k_w omega + k_d x_d + k_r x_r + k_c tau_cmd
-    k_c = p.J_n * p.K_p / p.K_tn
-    k_w = (p.J_n * p.K_p * p.J_n * p.g_r - p.J_n * p.g_d) / p.K_tn
-    k_d = 1.0 / p.K_tn
-    k_r = -k_c
-    bi = jnp.stack([0.0 * k_c, p.K_t / p.J, p.g_d * p.K_tn, p.g_r * p.K_tn])
-    ki = jnp.stack([0.0 * k_c, k_w, k_d, k_r])
-    A0 = jnp.array([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0], [0.0] * 4])
-    A0 = A0.at[1, 0].set(-p.K_env / p.J).at[1, 1].set(-p.B / p.J)
-    A0 = A0.at[2, 1].set(p.g_d * p.J_n * p.g_d).at[2, 2].set(-p.g_d)
-    A0 = A0.at[3, 1].set(p.g_r * (p.J_n * p.g_r - p.B_n)).at[3, 3].set(-p.g_r)
-    A = A0 + jnp.outer(bi, ki)
-    b = bi * k_c
-    c = jnp.stack([0.0 * k_c, -p.J_n * p.g_r, 0.0 * k_c, 1.0 + 0.0 * k_c])
-    return A, b, c, jnp.zeros_like(k_c)
+    # Entries written out after substituting i (the terms x_d - x_d of the DOB
+    # row cancel symbolically, so they are formed without rounding); each entry
+    # is tests/test_model.py's sympy Jacobian of the state equations above.
+    J, J_n, K_t, K_tn, g_d, g_r, K_p = p.J, p.J_n, p.K_t, p.K_tn, p.g_d, p.g_r, p.K_p
+    z = jnp.zeros_like(J * J_n * K_t * K_tn * p.B * p.B_n * p.K_env * g_d * g_r * K_p)
+    kap = K_t / K_tn
+    w_i = J_n * (J_n * K_p * g_r - g_d)  # K_tn * (d i / d omega)
+    A = jnp.stack(
+        [
+            jnp.stack([z, 1.0 + z, z, z]),
+            jnp.stack([-p.K_env / J, (kap * w_i - p.B) / J, kap / J, -kap * J_n * K_p / J]),
+            jnp.stack([z, g_d * J_n * J_n * K_p * g_r, z, -g_d * J_n * K_p]),
+            jnp.stack([z, g_r * (w_i + J_n * g_r - p.B_n), g_r + z, -g_r * (1.0 + J_n * K_p)]),
+        ]
+    )
+    b = jnp.stack([z, kap * J_n * K_p / J, g_d * J_n * K_p, g_r * J_n * K_p])
+    c = jnp.stack([z, -J_n * g_r + z, z, 1.0 + z])
+    return A, b, c, z
