@@ -24,8 +24,23 @@ from .stability import (  # noqa: E402
 
 __version__ = "0.1.0"
 
+from .atlas import Atlas, open_atlas  # noqa: E402
+from .engine import evaluate  # noqa: E402
+from .errors import InputError  # noqa: E402
+from .store import run_sweep, sweep  # noqa: E402
+from .sweepspec import SweepSpec, load_sweep, parse_sweep  # noqa: E402
+
 __all__ = [
+    "Atlas",
     "CharPoly",
+    "InputError",
+    "SweepSpec",
+    "evaluate",
+    "load_sweep",
+    "open_atlas",
+    "parse_sweep",
+    "run_sweep",
+    "sweep",
     "FIELDS",
     "MARGINAL_RTOL",
     "METRICS",

@@ -30,6 +30,8 @@ class MetricGroup:
     #: default options (sweep-file table ``[options.<group>]`` overrides)
     options: dict = field(default_factory=dict)
     description: str = ""
+    #: output name -> unit string (stored as the dataset's ``units`` attribute)
+    units: dict = field(default_factory=dict)
 
     def dtype(self, key: str, float_dtype) -> np.dtype:
         return np.dtype(np.uint8) if self.outputs[key] == "bool" else np.dtype(float_dtype)

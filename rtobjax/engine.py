@@ -1,0 +1,178 @@
+"""The sweep engine: every point of a sweep's Cartesian product, in chunks.
+
+One kernel of ``layout.kernel_size`` points is compiled once per sweep and
+called for every chunk (the last one padded), so memory is bounded by the
+chunk size whatever the sweep's size. With several local JAX devices the
+chunk's points are sharded across them (``jax.sharding``). The kernel takes
+only the chunk's flat start index; it unravels the indices, gathers the axis
+values and vmaps the metric groups' per-point functions. Dispatch is
+asynchronous: chunk ``i + 1`` is computing while chunk ``i`` is written.
+
+Two sinks consume the chunks: :func:`evaluate` keeps them in memory (small
+sweeps, tests, notebooks), :func:`rtobjax.store.run_sweep` journals them to
+disk and writes the HDF5 atlas.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable, Iterator
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .groups import EXTRA_PARAMS, get_group
+from .layout import Layout, plan
+from .params import FIELDS, Params
+from .sweepspec import SweepSpec
+
+__all__ = ["make_kernel", "iter_chunks", "evaluate", "layout_for"]
+
+
+def layout_for(spec: SweepSpec, devices=None) -> Layout:
+    devices = devices if devices is not None else jax.local_devices()
+    return plan(spec.shape, spec.chunk_size, len(devices))
+
+
+def _point_fn(spec: SweepSpec):
+    groups = [get_group(g) for g in spec.groups]
+
+    def point(values: dict[str, jnp.ndarray]):
+        kw = {k: values[k] for k in FIELDS if k in values}
+        p = Params(**kw)
+        out: dict[str, jnp.ndarray] = {}
+        for grp in groups:
+            extra = {k: values[k] for k in grp.extra_params}
+            extra.update(spec.options.get(grp.name, {}))
+            for k, v in grp.fn(p, extra).items():
+                out.setdefault(k, v)
+        return out
+
+    return point
+
+
+def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
+    """Compiled ``kernel(start) -> {metric: (kernel_size,) array}`` in the
+    storage dtypes (bools as uint8)."""
+    devices = list(devices if devices is not None else jax.local_devices())
+    names = list(spec.axes)
+    coords = [jnp.asarray(v, dtype=jnp.float64) for v in spec.axes.values()]
+    shape = spec.shape
+    n = spec.size
+    fixed = {k: v for k, v in spec.fixed.items() if k in FIELDS or k in EXTRA_PARAMS}
+    dtypes = spec.outputs()
+    point = _point_fn(spec)
+    size = layout.kernel_size
+    sharding = None
+    if len(devices) > 1:
+        mesh = jax.sharding.Mesh(np.array(devices), ("points",))
+        sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("points"))
+
+    fixed_names = list(fixed)
+    fixed_vals = jnp.asarray([fixed[k] for k in fixed_names], dtype=jnp.float64)
+
+    # fixed values are an argument, not constants baked into the program, so
+    # XLA cannot fold them into expressions differently from rtobjax.analyze
+    def kernel(start, fixed_vals):
+        idx = jnp.minimum(start + jnp.arange(size, dtype=jnp.int64), n - 1)
+        if sharding is not None:
+            idx = jax.lax.with_sharding_constraint(idx, sharding)
+        sub = jnp.unravel_index(idx, shape)
+        values = {name: c[i] for name, c, i in zip(names, coords, sub)}
+        for i, k in enumerate(fixed_names):
+            values[k] = jnp.broadcast_to(fixed_vals[i], (size,))
+        out = jax.vmap(point)(values)
+        return {k: out[k].astype(dtypes[k]) for k in dtypes}
+
+    jitted = jax.jit(kernel)
+    return lambda start: jitted(start, fixed_vals)
+
+
+def iter_chunks(
+    spec: SweepSpec,
+    chunks: Iterable[int],
+    layout: Layout | None = None,
+    devices=None,
+) -> Iterator[tuple[int, int, int, dict[str, np.ndarray]]]:
+    """Yield ``(chunk, flat_start, count, {metric: (count,) numpy array})`` for
+    the given chunk numbers, one chunk computing ahead of the one yielded."""
+    layout = layout or layout_for(spec, devices)
+    kernel = make_kernel(spec, layout, devices)
+    pending = None
+    for c in chunks:
+        start, count, _ = layout.chunk(c)
+        fut = kernel(jnp.int64(start))
+        if pending is not None:
+            yield _materialize(*pending)
+        pending = (c, start, count, fut)
+    if pending is not None:
+        yield _materialize(*pending)
+
+
+def _materialize(c, start, count, fut):
+    return c, start, count, {k: np.asarray(v)[:count] for k, v in fut.items()}
+
+
+def evaluate(
+    spec: SweepSpec, devices=None, progress: Callable[[int, int], None] | None = None
+) -> dict[str, np.ndarray]:
+    """The whole sweep in memory: ``{metric: array of spec.shape}`` (bools as
+    bool). For sweeps that fit in RAM; use :func:`rtobjax.run_sweep` otherwise."""
+    layout = layout_for(spec, devices)
+    outs = {k: np.empty(spec.size, dtype=d) for k, d in spec.outputs().items()}
+    done = 0
+    for _, start, count, res in iter_chunks(spec, range(layout.n_chunks), layout, devices):
+        for k, v in res.items():
+            outs[k][start : start + count] = v
+        done += count
+        if progress:
+            progress(done, spec.size)
+    bools = {k for k, g in _kinds(spec).items() if g == "bool"}
+    return {k: (v.astype(bool) if k in bools else v).reshape(spec.shape) for k, v in outs.items()}
+
+
+def _kinds(spec: SweepSpec) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for g in spec.groups:
+        for k, kind in get_group(g).outputs.items():
+            out.setdefault(k, kind)
+    return out
+
+
+class Progress:
+    """Progress line on stderr: percentage, points/s and ETA (a new line every
+    few seconds when stderr is not a terminal, so logs stay readable)."""
+
+    def __init__(self, total: int, label: str = "sweep", stream=None, done: int = 0):
+        import sys
+
+        self.total, self.label = total, label
+        self.stream = stream or sys.stderr
+        self.tty = getattr(self.stream, "isatty", lambda: False)()
+        self.t0 = time.perf_counter()
+        self.start_done = done
+        self.last = 0.0
+        self(done, total)
+
+    def __call__(self, done: int, total: int):
+        now = time.perf_counter()
+        final = done >= total
+        if not final and now - self.last < (0.2 if self.tty else 5.0):
+            return
+        self.last = now
+        el = now - self.t0
+        rate = (done - self.start_done) / el if el > 0 else 0.0
+        eta = (total - done) / rate if rate > 0 else float("nan")
+        frac = done / total if total else 1.0
+        bar = "#" * int(30 * frac)
+        eta_s = time.strftime("%H:%M:%S", time.gmtime(eta)) if np.isfinite(eta) else "--:--:--"
+        line = (
+            f"{self.label} [{bar:<30}] {100 * frac:5.1f}% {done:.3g}/{total:.3g} pts "
+            f"{rate:.3g} pts/s ETA {eta_s}"
+        )
+        if self.tty:
+            self.stream.write("\r" + line + ("\n" if final else ""))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()

@@ -1,0 +1,214 @@
+"""Running a sweep to an atlas file, crash-safe and resumable.
+
+While a sweep runs, finished chunks are journaled in a scratch folder
+``ATLAS.h5.part/`` beside the output: one raw C-order file per metric written
+with ``os.pwrite`` at the chunk's offset, then one byte per chunk in
+``done.u8``. A process killed at any instant (SIGKILL included) leaves every
+chunk whose done-byte is set fully written, since the kernel's page cache
+outlives the process; ``--resume`` recomputes only the others. ``meta.json``
+records the sweep's sha256 and layout so a resume with another sweep file is
+refused. When all chunks are done the atlas is written to a hidden temporary
+file in the same folder and renamed into place (atomic on POSIX), then the
+scratch folder is removed: a file at the final name is always complete.
+
+Raw journals rather than writing the HDF5 file directly: HDF5 is not
+crash-consistent (a kill during a metadata flush can leave the whole file
+unreadable), and the journal costs one sequential pass over uncompressed data.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from . import atlas as _atlas
+from .engine import _kinds, iter_chunks, layout_for
+from .errors import InputError
+from .sweepspec import SweepSpec, load_sweep
+
+__all__ = ["run_sweep", "scratch_dir", "scratch_status"]
+
+_META_VERSION = 1
+
+
+def scratch_dir(out: str | Path) -> Path:
+    out = Path(out)
+    return out.with_name(out.name + ".part")
+
+
+def _check_out(out: Path):
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise InputError(f"--output {out}: folder {parent} does not exist")
+    if out.is_dir():
+        raise InputError(f"--output {out}: is a folder")
+
+
+class _Journal:
+    def __init__(self, path: Path, spec: SweepSpec, layout, dtypes, create: bool, tag: str = ""):
+        self.path = path
+        self.dtypes = dtypes
+        self.n_chunks = layout.n_chunks
+        meta = {
+            "version": _META_VERSION,
+            "sweep_sha256": spec.sha256,
+            "shape": list(spec.shape),
+            "chunk_shape": list(layout.chunk_shape),
+            "metrics": {k: np.dtype(v).str for k, v in dtypes.items()},
+            "tag": tag,
+        }
+        if create:
+            path.mkdir()
+            self.fds = {}
+            for k, d in dtypes.items():
+                fd = os.open(path / f"{k}.raw", os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)
+                os.ftruncate(fd, spec.size * np.dtype(d).itemsize)
+                self.fds[k] = fd
+            self.done_fd = os.open(path / "done.u8", os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o644)
+            os.ftruncate(self.done_fd, self.n_chunks)
+            tmp = path / "meta.json.tmp"
+            tmp.write_text(json.dumps(meta))
+            os.replace(tmp, path / "meta.json")  # written last: a journal without it is void
+        else:
+            try:
+                old = json.loads((path / "meta.json").read_text())
+            except (OSError, ValueError):
+                raise InputError(f"{path}: damaged or incomplete journal; rerun with --force") from None
+            for key in ("sweep_sha256", "shape", "chunk_shape", "metrics", "tag"):
+                if old.get(key) != meta[key]:
+                    what = "sweep file" if key == "sweep_sha256" else key
+                    raise InputError(
+                        f"{path}: --resume: journal is from a different {what}; rerun with --force"
+                    )
+            self.fds = {k: os.open(path / f"{k}.raw", os.O_RDWR) for k in dtypes}
+            self.done_fd = os.open(path / "done.u8", os.O_RDWR)
+
+    def done_mask(self) -> np.ndarray:
+        b = os.pread(self.done_fd, self.n_chunks, 0)
+        return np.frombuffer(b, dtype=np.uint8).astype(bool)
+
+    def write(self, c: int, start: int, res: dict[str, np.ndarray]):
+        for k, v in res.items():
+            arr = np.ascontiguousarray(v, dtype=self.dtypes[k])
+            os.pwrite(self.fds[k], arr.tobytes(), start * arr.itemsize)
+        os.pwrite(self.done_fd, b"\x01", c)  # only after the data
+
+    def read(self, k: str, start: int, count: int) -> np.ndarray:
+        d = np.dtype(self.dtypes[k])
+        b = os.pread(self.fds[k], count * d.itemsize, start * d.itemsize)
+        return np.frombuffer(b, dtype=d)
+
+    def close(self):
+        for fd in self.fds.values():
+            os.close(fd)
+        os.close(self.done_fd)
+
+
+def scratch_status(out: str | Path) -> dict | None:
+    """``{"done": n, "total": n}`` of an interrupted sweep's journal, or None."""
+    p = scratch_dir(out)
+    try:
+        meta = json.loads((p / "meta.json").read_text())
+        done = np.frombuffer((p / "done.u8").read_bytes(), dtype=np.uint8)
+    except (OSError, ValueError):
+        return None
+    return {"done": int(done.sum()), "total": int(done.size), "sweep_sha256": meta["sweep_sha256"]}
+
+
+def run_sweep(
+    spec: SweepSpec | str | Path,
+    out: str | Path,
+    *,
+    resume: bool = False,
+    force: bool = False,
+    devices=None,
+    progress: Callable[[int, int], None] | None = None,
+    chunks: list[int] | None = None,
+    finalize: bool = True,
+    tag: str = "",
+) -> Path:
+    """Evaluate ``spec`` (a SweepSpec or a sweep-file path) and write the atlas
+    ``out``. ``resume`` continues an interrupted run of the same sweep;
+    ``force`` overwrites an existing atlas or journal. ``chunks`` restricts the
+    run to a subset of chunk numbers (multi-process shares); with ``finalize``
+    False the journal is left for a later merge. Returns ``out``.
+    """
+    if not isinstance(spec, SweepSpec):
+        spec = load_sweep(spec)
+    out = Path(out)
+    _check_out(out)
+    part = scratch_dir(out)
+    if out.exists() and not force and finalize:
+        raise InputError(f"--output {out}: already exists; use --force to overwrite")
+    if part.exists() and not (resume or force):
+        raise InputError(f"--output {out}: an interrupted sweep left {part}; use --resume or --force")
+    layout = layout_for(spec, devices)
+    dtypes = spec.outputs()
+    kinds = _kinds(spec)
+    create = not (resume and part.exists())
+    if create and part.exists():
+        shutil.rmtree(part)
+    journal = _Journal(part, spec, layout, dtypes, create=create, tag=tag)
+    try:
+        done = journal.done_mask()
+        wanted = range(layout.n_chunks) if chunks is None else chunks
+        todo = [c for c in wanted if not done[c]]
+        if progress:
+            pts_done = sum(layout.chunk(c)[1] for c in wanted if done[c])
+            total = sum(layout.chunk(c)[1] for c in wanted)
+            progress(pts_done, total)
+        for c, start, count, res in iter_chunks(spec, todo, layout, devices):
+            journal.write(c, start, res)
+            if progress:
+                pts_done += count
+                progress(pts_done, total)
+        if finalize:
+            if not journal.done_mask().all():
+                raise InputError(f"{part}: not every chunk is done; run the remaining shares first")
+            write_atlas_from_journal(spec, layout, journal, kinds, out)
+    finally:
+        journal.close()
+    if finalize:
+        shutil.rmtree(part)
+    return out
+
+
+def write_atlas_from_journal(spec, layout, journals, kinds, out: Path):
+    """Compress the journaled chunks into ``out`` (via a temporary file)."""
+    if not isinstance(journals, (list, tuple)):
+        journals = [journals]
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    t0 = time.perf_counter()
+    try:
+        masks = [j.done_mask() for j in journals]
+        with _atlas.create(str(tmp), spec, layout, kinds) as f:
+            for c in range(layout.n_chunks):
+                start, count, sl = layout.chunk(c)
+                j = next(j for j, m in zip(journals, masks) if m[c])
+                block_shape = tuple(s.stop - s.start for s in sl)
+                for k in spec.outputs():
+                    f[k][sl] = j.read(k, start, count).reshape(block_shape)
+            f.attrs["write_seconds"] = time.perf_counter() - t0
+        os.replace(tmp, out)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def sweep(spec: SweepSpec | str | Path, out: str | Path | None = None, **kwargs):
+    """The sweep engine from Python: with ``out``, write the atlas there (as
+    ``rtobjax sweep``; keyword arguments as :func:`run_sweep`) and return its
+    path; without, return ``{metric: array of spec.shape}`` in memory."""
+    from .engine import evaluate
+
+    if not isinstance(spec, SweepSpec):
+        spec = load_sweep(spec)
+    if out is None:
+        return evaluate(spec, devices=kwargs.get("devices"), progress=kwargs.get("progress"))
+    return run_sweep(spec, out, **kwargs)

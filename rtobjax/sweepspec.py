@@ -1,0 +1,281 @@
+"""Sweep files: TOML that names the parameters to sweep and what to compute.
+
+```toml
+[sweep]
+name = "paper-soft"                 # optional, default: the file's stem
+description = "Fig. 4 of the paper"  # optional
+metrics = ["stability"]             # metric groups (rtobjax.groups), default ["stability"]
+chunk_size = 262144                 # points per kernel call (upper bound), default 2**18
+dtype = "float64"                   # storage dtype of float metrics: float64 | float32
+
+[params]
+preset = "soft"                      # optional: fills K_env and B (Table II)
+J = [0.00072, 0.0072]                # a list: an axis
+K_p = 400                            # a number: fixed
+g_d = { geomspace = [1, 3000, 121] } # or { linspace = [start, stop, n] }
+g_r = { geomspace = [1, 3000, 121] }
+
+[options.time]                       # options of a metric group (see its docs)
+horizon = 0.5
+```
+
+Axes become the atlas's dimensions in the order the file lists them. Unlisted
+fields take Table I's values (``J_n`` follows ``J`` and ``K_tn`` follows
+``K_t`` point by point unless given). Every problem is reported as one
+:class:`~rtobjax.errors.InputError` line ``FILE: FIELD: what is wrong``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+from .errors import InputError
+from .groups import EXTRA_PARAMS, GROUPS, get_group
+from .params import FIELDS, NONNEGATIVE_FIELDS, POSITIVE_FIELDS, PRESETS, Params
+
+__all__ = ["SweepSpec", "load_sweep", "parse_sweep", "DEFAULT_CHUNK"]
+
+DEFAULT_CHUNK = 1 << 18
+_DTYPES = ("float64", "float32")
+
+
+@dataclass
+class SweepSpec:
+    """A validated sweep.
+
+    ``axes``: ordered ``{name: 1-D float64 array}`` (the atlas dimensions);
+    ``fixed``: ``{name: float}`` for every Params field and extra parameter not
+    swept (``J_n``/``K_tn`` absent when they follow ``J``/``K_t``);
+    ``groups``: metric-group names; ``options``: ``{group: {option: value}}``
+    merged over the groups' defaults.
+    """
+
+    name: str
+    axes: dict[str, np.ndarray]
+    fixed: dict[str, float]
+    groups: list[str]
+    chunk_size: int = DEFAULT_CHUNK
+    dtype: str = "float64"
+    options: dict[str, dict] = field(default_factory=dict)
+    preset: str | None = None
+    description: str = ""
+    text: str = ""
+    source: str = "<string>"
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(len(v) for v in self.axes.values())
+
+    @property
+    def size(self) -> int:
+        return math.prod(self.shape)
+
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.text.encode()).hexdigest()
+
+    def outputs(self) -> dict[str, np.dtype]:
+        """Metric name -> storage dtype, over all groups (first group wins)."""
+        out: dict[str, np.dtype] = {}
+        for g in self.groups:
+            grp = get_group(g)
+            for k in grp.outputs:
+                out.setdefault(k, grp.dtype(k, self.dtype))
+        return out
+
+
+def load_sweep(path: str | Path) -> SweepSpec:
+    """Read and validate a sweep file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such sweep file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{path}: cannot read sweep file: {e}") from None
+    return parse_sweep(text, source=str(path), default_name=path.stem)
+
+
+def _num(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep") -> SweepSpec:
+    """Validate the TOML ``text`` of a sweep (``source`` names it in errors)."""
+
+    def err(fieldname: str, what: str):
+        raise InputError(f"{source}: {fieldname}: {what}")
+
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"{source}: malformed TOML: {e}") from None
+    for key in doc:
+        if key not in ("sweep", "params", "options"):
+            err(key, "unknown table (expected [sweep], [params], [options.<group>])")
+    sw = doc.get("sweep", {})
+    if not isinstance(sw, dict):
+        err("sweep", "must be a table")
+    allowed = {"name", "description", "metrics", "chunk_size", "dtype"}
+    for key in sw:
+        if key not in allowed:
+            err(f"sweep.{key}", f"unknown field (expected one of {', '.join(sorted(allowed))})")
+    name = sw.get("name", default_name)
+    if not isinstance(name, str) or not name:
+        err("sweep.name", "must be a non-empty string")
+    desc = sw.get("description", "")
+    if not isinstance(desc, str):
+        err("sweep.description", "must be a string")
+    metrics = sw.get("metrics", ["stability"])
+    if isinstance(metrics, str):
+        metrics = [metrics]
+    if not isinstance(metrics, list) or not metrics or not all(isinstance(m, str) for m in metrics):
+        err("sweep.metrics", "must be a non-empty list of metric-group names")
+    get_group("stability")  # loads the built-in groups
+    for m in metrics:
+        if m not in GROUPS:
+            err("sweep.metrics", f"unknown metric group {m!r} (expected one of {', '.join(GROUPS)})")
+    if len(set(metrics)) != len(metrics):
+        err("sweep.metrics", "lists a group twice")
+    chunk = sw.get("chunk_size", DEFAULT_CHUNK)
+    if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
+        err("sweep.chunk_size", f"must be an integer >= 1, got {chunk!r}")
+    dtype = sw.get("dtype", "float64")
+    if dtype not in _DTYPES:
+        err("sweep.dtype", f"must be one of {', '.join(_DTYPES)}, got {dtype!r}")
+
+    params = doc.get("params", {})
+    if not isinstance(params, dict):
+        err("params", "must be a table")
+    preset = params.get("preset")
+    if preset is not None and (not isinstance(preset, str) or preset not in PRESETS):
+        err("params.preset", f"unknown preset {preset!r} (expected one of {', '.join(PRESETS)})")
+    known = set(FIELDS) | set(EXTRA_PARAMS)
+    axes: dict[str, np.ndarray] = {}
+    given: dict[str, float] = {}
+    for key, val in params.items():
+        if key == "preset":
+            continue
+        f = f"params.{key}"
+        if key not in known:
+            err(f, f"unknown parameter (expected one of {', '.join(sorted(known))})")
+        if _num(val):
+            arr = np.array([float(val)])
+            fixed = True
+        elif isinstance(val, list):
+            if not val:
+                err(f, "empty list")
+            if not all(_num(v) for v in val):
+                err(f, "list entries must all be numbers")
+            arr = np.array(val, dtype=float)
+            if np.any(np.diff(arr) <= 0):
+                err(f, "list values must be strictly increasing")
+            fixed = False
+        elif isinstance(val, dict):
+            if len(val) != 1 or next(iter(val)) not in ("linspace", "geomspace"):
+                err(f, "a table must be { linspace = [start, stop, n] } or { geomspace = [start, stop, n] }")
+            kind, spec = next(iter(val.items()))
+            if not isinstance(spec, list) or len(spec) != 3 or not all(_num(v) for v in spec[:2]):
+                err(f"{f}.{kind}", "must be [start, stop, n] with numbers start, stop")
+            start, stop, n = spec
+            if not isinstance(n, int) or isinstance(n, bool):
+                err(f"{f}.{kind}", f"n must be an integer, got {n!r}")
+            if n < 1:
+                err(f"{f}.{kind}", f"n must be >= 1, got {n}")
+            if not (math.isfinite(start) and math.isfinite(stop)):
+                err(f"{f}.{kind}", "start and stop must be finite")
+            if start > stop:
+                err(f"{f}.{kind}", f"reversed range: start {start} > stop {stop}")
+            if start == stop and n > 1:
+                err(f"{f}.{kind}", f"empty range: start == stop == {start} with n = {n}")
+            if kind == "geomspace":
+                if start <= 0:
+                    err(f"{f}.{kind}", f"start must be > 0, got {start}")
+                arr = np.geomspace(float(start), float(stop), n)
+            else:
+                arr = np.linspace(float(start), float(stop), n)
+            fixed = False
+        else:
+            err(f, f"must be a number, a list of numbers or a linspace/geomspace table, got {val!r}")
+        if not np.all(np.isfinite(arr)):
+            err(f, "values must be finite")
+        if key in POSITIVE_FIELDS or (key in EXTRA_PARAMS and key not in NONNEGATIVE_FIELDS):
+            if np.any(arr <= 0):
+                err(f, f"must be > 0, got {arr[arr <= 0][0]:g}")
+        if key in NONNEGATIVE_FIELDS and np.any(arr < 0):
+            err(f, f"must be >= 0, got {arr[arr < 0][0]:g}")
+        if fixed:
+            given[key] = float(arr[0])
+        else:
+            axes[key] = arr
+    if not axes:
+        err("params", "nothing is swept: give at least one parameter a list or a range")
+
+    # fixed values: Table I defaults, then the preset, then the file
+    defaults = Params()._asdict()
+    fixed_vals: dict[str, float] = {}
+    for k in FIELDS:
+        if k in ("J_n", "K_tn"):
+            continue
+        fixed_vals[k] = float(defaults[k])
+    if preset:
+        fixed_vals.update(PRESETS[preset])
+    fixed_vals.update(given)
+    for k in axes:
+        fixed_vals.pop(k, None)
+
+    options: dict[str, dict] = {}
+    opt_doc = doc.get("options", {})
+    if not isinstance(opt_doc, dict):
+        err("options", "must be a table of [options.<group>] tables")
+    for g in opt_doc:
+        if g not in metrics:
+            err(f"options.{g}", f"options for a group the sweep does not compute (metrics = {metrics})")
+    for g in metrics:
+        grp = GROUPS[g]
+        merged = dict(grp.options)
+        user = opt_doc.get(g, {})
+        if not isinstance(user, dict):
+            err(f"options.{g}", "must be a table")
+        for k, v in user.items():
+            if k not in grp.options:
+                err(f"options.{g}.{k}", f"unknown option (expected one of {', '.join(grp.options) or 'none'})")
+            d = grp.options[k]
+            if _num(d) and not _num(v):
+                err(f"options.{g}.{k}", f"must be a number, got {v!r}")
+            if isinstance(d, str) and not isinstance(v, str):
+                err(f"options.{g}.{k}", f"must be a string, got {v!r}")
+            if isinstance(d, bool) and not isinstance(v, bool):
+                err(f"options.{g}.{k}", f"must be true or false, got {v!r}")
+            merged[k] = v
+        options[g] = merged
+        for x in grp.extra_params:
+            if x not in axes and x not in fixed_vals:
+                dflt = EXTRA_PARAMS[x][1]
+                if dflt is None:
+                    err(f"params.{x}", f"required by metric group {g!r}")
+                fixed_vals[x] = float(dflt)
+    return SweepSpec(
+        name=name,
+        axes=axes,
+        fixed=fixed_vals,
+        groups=list(metrics),
+        chunk_size=chunk,
+        dtype=dtype,
+        options=options,
+        preset=preset,
+        description=desc,
+        text=text,
+        source=source,
+    )
