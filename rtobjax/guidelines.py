@@ -42,7 +42,9 @@ a 6 dB gain margin, provided the stable K_p set is an interval, which the
 atlas cannot tell) and, when the atlas has a bandwidth metric and
 ``min_bandwidth`` is given, ``bandwidth >= min_bandwidth``, and, when
 ``max_cutoff`` is given (a sample-rate limit), ``g_d, g_r <= max_cutoff``.
-Points on the grid's edge are flagged (``grid_edge``): the optimum may lie
+``stable_ratio_range`` / ``unstable_ratio_range``: the rho spanned by the
+stable / unstable points (a ratio rule such as "stable iff rho < 1/4" shows
+as disjoint ranges). Points on the grid's edge are flagged (``grid_edge``): the optimum may lie
 beyond the swept range.
 
 Robust regions (:class:`RobustResult`)
@@ -158,6 +160,8 @@ class SliceResult:
     requirement: str
     n_candidates: int
     inconsistent_max_stable_K_p: int = 0
+    stable_ratio_range: list[float] | None = None
+    unstable_ratio_range: list[float] | None = None
     # planes kept for the robust and claim passes (not serialised)
     _stable: np.ndarray = field(default=None, repr=False)
     _paper: np.ndarray | None = field(default=None, repr=False)
@@ -313,6 +317,10 @@ def _planes(atlas, metrics: list[str]):
 
 
 # ----------------------------------------------------------------------------- per slice
+
+
+def _range(x):
+    return [float(x.min()), float(x.max())] if x.size else None
 
 
 def _ratio_grid(g_d, g_r):
@@ -480,6 +488,8 @@ def slice_guidelines(
                 requirement=req,
                 n_candidates=int(meets.sum()),
                 inconsistent_max_stable_K_p=bad_mk,
+                stable_ratio_range=_range(ratio[st]),
+                unstable_ratio_range=_range(ratio[valid & ~st]),
                 _stable=st,
                 _paper=sp,
                 _sa=sa,
