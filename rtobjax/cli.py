@@ -20,6 +20,7 @@ def cli():
 
 def _register():
     from . import cli_bench, cli_guidelines, cli_sweep  # noqa: F401  (each module adds its commands to `cli`)
+    from . import cli_plot  # noqa: F401  (rtobjax plot, rtobjax paper)
 
 
 def main(argv=None):
