@@ -80,9 +80,7 @@ def create(path: str, spec, layout, kinds: Mapping[str, str]) -> h5py.File:
         d.attrs["units"] = UNITS.get(name, "")
         d.attrs["long_name"] = name
     for key, dtype in spec.outputs().items():
-        d = f.create_dataset(
-            key, shape=spec.shape, dtype=dtype, chunks=layout.chunk_shape, **COMPRESSION
-        )
+        d = f.create_dataset(key, shape=spec.shape, dtype=dtype, chunks=layout.chunk_shape, **COMPRESSION)
         for i, name in enumerate(spec.axes):
             d.dims[i].attach_scale(f[name])
         d.attrs["long_name"] = _LONG_NAMES.get(key, key)
@@ -139,7 +137,9 @@ class Atlas:
         if "rtobjax_atlas" not in a:
             raise InputError(f"{self.path}: not an rtobjax atlas (no 'rtobjax_atlas' attribute)")
         if int(a["rtobjax_atlas"]) > FORMAT_VERSION:
-            raise InputError(f"{self.path}: atlas format {int(a['rtobjax_atlas'])} is newer than this rtobjax")
+            raise InputError(
+                f"{self.path}: atlas format {int(a['rtobjax_atlas'])} is newer than this rtobjax"
+            )
         dims = json.loads(a["dims"])
         self.axes = {}
         for d in dims:
@@ -150,7 +150,9 @@ class Atlas:
         shape = tuple(len(v) for v in self.axes.values())
         for k in self.metrics:
             if self.file[k].shape != shape:
-                raise InputError(f"{self.path}: metric {k!r} has shape {self.file[k].shape}, axes say {shape}")
+                raise InputError(
+                    f"{self.path}: metric {k!r} has shape {self.file[k].shape}, axes say {shape}"
+                )
         self.fixed = json.loads(a["fixed_params"])
         self.units = json.loads(a["units"])
         self.groups = json.loads(a["metric_groups"])

@@ -19,8 +19,12 @@ def cli():
 
 
 def _register():
-    from . import cli_bench, cli_guidelines, cli_sweep  # noqa: F401  (each module adds its commands to `cli`)
-    from . import cli_plot  # noqa: F401  (rtobjax plot, rtobjax paper)
+    from . import (  # noqa: F401  (each module adds its commands to `cli`)
+        cli_bench,
+        cli_guidelines,
+        cli_plot,  # noqa: F401  (rtobjax plot, rtobjax paper)
+        cli_sweep,
+    )
 
 
 def main(argv=None):

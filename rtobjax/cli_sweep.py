@@ -64,15 +64,21 @@ def info(atlas_file):
     if not Path(atlas_file).exists():
         st = scratch_status(atlas_file)
         if st is not None:
-            click.echo(f"{atlas_file}: interrupted sweep, {st['done']}/{st['total']} chunks done "
-                       f"(journal {scratch_dir(atlas_file)}; finish with `rtobjax sweep ... --resume`)")
+            click.echo(
+                f"{atlas_file}: interrupted sweep, {st['done']}/{st['total']} chunks done "
+                f"(journal {scratch_dir(atlas_file)}; finish with `rtobjax sweep ... --resume`)"
+            )
             return
     with open_atlas(atlas_file) as a:
         at = a.attrs
         click.echo(f"atlas   {atlas_file}")
-        click.echo(f"sweep   {at.get('sweep_name')} (sha256 {str(at.get('sweep_sha256'))[:12]}), "
-                   f"created {at.get('created')}, rtobjax {at.get('rtobjax_version')}")
-        click.echo(f"points  {int(np.prod(a.shape)):,} = " + " x ".join(f"{k}[{len(v)}]" for k, v in a.axes.items()))
+        click.echo(
+            f"sweep   {at.get('sweep_name')} (sha256 {str(at.get('sweep_sha256'))[:12]}), "
+            f"created {at.get('created')}, rtobjax {at.get('rtobjax_version')}"
+        )
+        click.echo(
+            f"points  {int(np.prod(a.shape)):,} = " + " x ".join(f"{k}[{len(v)}]" for k, v in a.axes.items())
+        )
         click.echo("axes")
         for k, v in a.axes.items():
             click.echo(_fmt_axis(k, v, a.units))
@@ -85,7 +91,9 @@ def info(atlas_file):
         click.echo(f"stable by full Routh-Hurwitz:             {100 * s['stable']:.2f} %")
         click.echo(f"paper says stable, actually unstable:     {100 * s['paper_only']:.2f} % of points")
         if s["stable_paper"] > 0:
-            click.echo(f"  = {100 * s['paper_only'] / s['stable_paper']:.2f} % of the points the paper calls stable")
+            click.echo(
+                f"  = {100 * s['paper_only'] / s['stable_paper']:.2f} % of the points the paper calls stable"
+            )
         click.echo(f"stable but f1 <= 0:                       {100 * s['true_only']:.2f} %")
         if "marginal" in a.metrics:
             click.echo(f"marginal (verdict within rounding):       {100 * s['marginal']:.4f} %")
@@ -97,6 +105,8 @@ def info(atlas_file):
                     cells = ", ".join(f"{v:g}: {100 * f:.1f}%" for v, f in zip(vals, fr))
                 else:
                     i = int(np.nanargmax(fr))
-                    cells = (f"max {100 * fr[i]:.1f}% at {vals[i]:g}, min {100 * np.nanmin(fr):.1f}%, "
-                             f"mean {100 * np.nanmean(fr):.1f}%")
+                    cells = (
+                        f"max {100 * fr[i]:.1f}% at {vals[i]:g}, min {100 * np.nanmin(fr):.1f}%, "
+                        f"mean {100 * np.nanmean(fr):.1f}%"
+                    )
                 click.echo(f"  {ax:<6} {cells}")

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from .groups import MetricGroup, register
 from .model import char_poly, char_poly_kp
-from .stability import _coef_margin, _valid, analyze_point, routh, MARGINAL_RTOL
+from .stability import MARGINAL_RTOL, _coef_margin, _valid, analyze_point, routh
 
 _KIND = {
     "f1": "float",

@@ -14,7 +14,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["Layout", "plan"]
+__all__ = ["Layout", "plan", "SIMD"]
+
+SIMD = 8
 
 
 @dataclass(frozen=True)
@@ -30,9 +32,14 @@ class Layout:
 
     @property
     def kernel_size(self) -> int:
-        """Points per kernel call (a multiple of the device count)."""
+        """Points per kernel call: the tile, rounded up to a multiple of
+        ``SIMD * n_devices``. Never fewer than ``SIMD`` points per device, so
+        XLA always emits its vectorised loop: a 1-point kernel compiles to
+        scalar code whose FMA contraction can differ by an ulp, and results
+        would then depend on the chunk size."""
         k = self.tile * self.trailing
-        return -(-k // self.n_devices) * self.n_devices
+        m = SIMD * self.n_devices
+        return -(-k // m) * m
 
     @property
     def tiles_per_run(self) -> int:

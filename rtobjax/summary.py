@@ -36,8 +36,10 @@ def summarize(atlas: Atlas) -> dict:
     sums = {k: 0 for k in ("valid", "stable", "stable_paper", "paper_only", "true_only", "marginal")}
     by_axis = {ax: np.zeros(len(v)) for ax, v in atlas.axes.items()}
     count_axis = {ax: np.zeros(len(v)) for ax, v in atlas.axes.items()}
-    gens = {k: _blocks(atlas, k) for k in ("stable", "stable_paper") + tuple(
-        m for m in ("valid", "marginal") if m in have)}
+    gens = {
+        k: _blocks(atlas, k)
+        for k in ("stable", "stable_paper") + tuple(m for m in ("valid", "marginal") if m in have)
+    }
     while True:
         try:
             blk = {k: next(g) for k, g in gens.items()}

@@ -250,7 +250,9 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
             err(f"options.{g}", "must be a table")
         for k, v in user.items():
             if k not in grp.options:
-                err(f"options.{g}.{k}", f"unknown option (expected one of {', '.join(grp.options) or 'none'})")
+                err(
+                    f"options.{g}.{k}", f"unknown option (expected one of {', '.join(grp.options) or 'none'})"
+                )
             d = grp.options[k]
             if _num(d) and not _num(v):
                 err(f"options.{g}.{k}", f"must be a number, got {v!r}")

@@ -23,8 +23,27 @@ def log_uniform(rng: np.random.Generator, lo: float, hi: float, n: int) -> np.nd
     return 10.0 ** rng.uniform(np.log10(lo), np.log10(hi), n)
 
 
-def match_roots(got: np.ndarray, ref: np.ndarray) -> float:
-    """Largest relative distance from each reference root to its nearest
-    computed root (order-free comparison)."""
+def match_roots(got: np.ndarray, ref: np.ndarray, scale: float | None = None) -> float:
+    """Largest distance from each reference root to its nearest computed root
+    (order-free comparison), relative to the root's own modulus or, if
+    ``scale`` is given, to ``scale`` (a norm-wise measure)."""
     got = np.asarray(got).ravel()
-    return max(float(np.min(np.abs(got - r)) / max(abs(r), 1e-300)) for r in np.asarray(ref).ravel())
+    return max(
+        float(np.min(np.abs(got - r)) / (scale if scale is not None else max(abs(r), 1e-300)))
+        for r in np.asarray(ref).ravel()
+    )
+
+
+def rel_root_error(got: np.ndarray, ref: np.ndarray) -> float:
+    """Largest relative error of ``got`` against ``ref`` after pairing them one
+    to one (greedy: each reference root, largest modulus first, takes its
+    nearest unused computed root), relative to the reference root's modulus.
+    A one-to-one pairing catches a solver that returns a double root for two
+    distinct ones, which nearest-neighbour matching would not."""
+    got = list(np.asarray(got, complex).ravel())
+    ref = np.asarray(ref, complex).ravel()
+    worst = 0.0
+    for r in ref[np.argsort(-np.abs(ref))]:
+        k = int(np.argmin([abs(g - r) for g in got]))
+        worst = max(worst, abs(got.pop(k) - r) / max(abs(r), 1e-300))
+    return worst

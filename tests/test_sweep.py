@@ -1,0 +1,144 @@
+"""The sweep engine against independent references: numpy eigenvalues of the
+state matrix at every point, numpy's linspace/geomspace, and invariance under
+chunk size and device count."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rtobjax
+from rtobjax.layout import plan
+from rtobjax.sweepspec import parse_sweep
+
+SMALL = """
+[sweep]
+name = "small"
+metrics = ["stability"]
+chunk_size = {chunk}
+[params]
+preset = "hard"
+J = [0.00072, 0.0072]
+K_p = [0.1, 400, 1000]
+g_d = {{ geomspace = [10, 10000, 13] }}
+g_r = {{ linspace = [10, 3000, 11] }}
+"""
+
+
+def small(chunk=50):
+    return parse_sweep(SMALL.format(chunk=chunk), source="small.toml")
+
+
+def test_spec_axes_and_fixed_values():
+    s = small()
+    assert list(s.axes) == ["J", "K_p", "g_d", "g_r"]
+    np.testing.assert_array_equal(s.axes["g_d"], np.geomspace(10, 10000, 13))
+    np.testing.assert_array_equal(s.axes["g_r"], np.linspace(10, 3000, 11))
+    assert s.shape == (2, 3, 13, 11)
+    # Table I with the hard preset of Table II
+    assert s.fixed == {"K_t": 0.135, "B": 0.01, "B_n": 0.0, "K_env": 1000.0}
+
+
+def test_layout_tiles_cover_every_point_once():
+    for shape in [(2, 3, 13, 11), (1000,), (7, 3), (5, 1, 4)]:
+        for cs in [1, 3, 11, 50, 143, 10**6]:
+            lay = plan(shape, cs)
+            flat = np.arange(np.prod(shape)).reshape(shape)
+            seen = np.zeros(shape, int)
+            for c in range(lay.n_chunks):
+                start, count, sl = lay.chunk(c)
+                blk = flat[sl]
+                assert blk.size == count and np.array_equal(blk.ravel(), np.arange(start, start + count))
+                assert blk.shape == tuple(min(a, b) for a, b in zip(blk.shape, lay.chunk_shape))
+                seen[sl] += 1
+            assert (seen == 1).all()
+            assert count <= lay.kernel_size < max(cs, 1) + 8
+
+
+def test_engine_verdict_matches_numpy_eigenvalues_at_every_point():
+    s = small()
+    out = rtobjax.evaluate(s)
+    grids = np.meshgrid(*s.axes.values(), indexing="ij")
+    pts = {k: g.ravel() for k, g in zip(s.axes, grids)}
+    p = rtobjax.Params.preset("hard", **pts)
+    n = grids[0].size
+    p = rtobjax.Params(*(jnp.broadcast_to(jnp.asarray(v, dtype=float), (n,)) for v in p))
+    A = np.asarray(jax.vmap(lambda q: rtobjax.state_space(q)[0])(p))
+    ev = np.linalg.eigvals(A)
+    keep = ~out["marginal"].ravel()
+    assert keep.mean() > 0.99
+    np.testing.assert_array_equal(out["stable"].ravel()[keep], np.all(ev.real < 0, axis=1)[keep])
+    np.testing.assert_allclose(out["spectral_abscissa"].ravel(), ev.real.max(axis=1), rtol=1e-7, atol=1e-9)
+
+
+def test_engine_equals_analyze_on_the_grid():
+    s = small()
+    out = rtobjax.evaluate(s)
+    a = s.axes
+    ref = rtobjax.analyze(
+        rtobjax.Params.preset(
+            "hard",
+            J=a["J"][:, None, None, None],
+            K_p=a["K_p"][None, :, None, None],
+            g_d=a["g_d"][None, None, :, None],
+            g_r=a["g_r"][None, None, None, :],
+        )
+    )
+    for k, v in out.items():
+        r = np.asarray(ref[k])
+        if v.dtype == bool:
+            np.testing.assert_array_equal(v, r, err_msg=k)
+        else:
+            # XLA may contract a*b+c into an FMA differently in the two programs
+            np.testing.assert_allclose(v, r, rtol=1e-11, atol=0, equal_nan=True, err_msg=k)
+
+
+@pytest.mark.parametrize("chunk,group", [(1, "routh"), (7, "routh"), (143, "routh"), (10**6, "stability")])
+def test_result_independent_of_chunk_size(chunk, group):
+    def spec(c):
+        return parse_sweep(SMALL.format(chunk=c).replace('"stability"', f'"{group}"'))
+
+    ref = rtobjax.evaluate(spec(50))
+    out = rtobjax.evaluate(spec(chunk))
+    for k in ref:
+        np.testing.assert_array_equal(out[k], ref[k], err_msg=k)
+
+
+def test_result_independent_of_device_count(tmp_path):
+    """Two forced host devices (a fresh process: XLA reads the flag at start-up)."""
+    (tmp_path / "s.toml").write_text(SMALL.format(chunk=64))
+    code = textwrap.dedent(
+        f"""
+        import jax, rtobjax
+        assert len(jax.devices()) == 2, jax.devices()
+        rtobjax.run_sweep({str(tmp_path / "s.toml")!r}, {str(tmp_path / "two.h5")!r})
+        """
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=300)
+    rtobjax.run_sweep(str(tmp_path / "s.toml"), tmp_path / "one.h5")
+    with h5py.File(tmp_path / "one.h5") as a, h5py.File(tmp_path / "two.h5") as b:
+        for k in rtobjax.METRICS:
+            np.testing.assert_array_equal(a[k][()], b[k][()], err_msg=k)
+
+
+def test_J_n_follows_swept_J_point_by_point():
+    s = parse_sweep(
+        """
+        [params]
+        J = [0.00072, 0.0072]
+        g_d = [100, 300]
+        """
+    )
+    out = rtobjax.evaluate(s)
+    for i, J in enumerate(s.axes["J"]):
+        for k, g in enumerate(s.axes["g_d"]):
+            ref = rtobjax.analyze(rtobjax.Params(J=J, J_n=J, g_d=g))
+            assert out["stable"][i, k] == bool(ref["stable"])
+            assert out["minimum_phase"][i, k]  # J_n == J exactly: no inertia mismatch
