@@ -31,7 +31,14 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-__all__ = ["QuadFactors", "quartic_factors", "quartic_roots", "quadratic_roots", "cubic_max_real_root"]
+__all__ = [
+    "QuadFactors",
+    "cubic_max_real_root",
+    "cubic_real_roots",
+    "quadratic_roots",
+    "quartic_factors",
+    "quartic_roots",
+]
 
 
 class QuadFactors(NamedTuple):
@@ -69,6 +76,70 @@ def cubic_max_real_root(a, b, c):
     return z - jnp.where(jnp.isfinite(step), step, 0.0)
 
 
+def cubic_real_roots(a, b, c, d, newton: int = 2):
+    """Real roots of ``a k^3 + b k^2 + c k + d`` (real scalars) as three arrays;
+    a root that does not exist or is not real is ``inf``.
+
+    ``a == 0`` falls back to the quadratic (and ``a == b == 0`` to the linear)
+    case. Closed form (A&S 3.8.2): three real roots from one ``arccos``, one
+    ``cos`` and one ``sqrt`` (``cos(t -+ 2 pi/3) = -cos(t)/2 +- sqrt(3)/2 sin(t)``
+    instead of three cosines), one real root from cancellation-free Cardano.
+    Each root is then polished by ``newton`` Newton steps on the *unnormalised*
+    cubic, which removes the cancellation of the ``- b/(3a)`` shift for roots
+    much smaller than the largest. Used by ``max_stable_K_p`` on the Hurwitz
+    determinant ``Delta3(K_p)``.
+    """
+    cubic = a != 0
+    a_ = jnp.where(cubic, a, 1.0)
+    A, B, C = b / a_, c / a_, d / a_
+    P = B - A * A / 3.0
+    Q = 2.0 * A**3 / 27.0 - A * B / 3.0 + C
+    disc = (Q / 2.0) ** 2 + (P / 3.0) ** 3
+    three = disc <= 0
+    sq = jnp.sqrt(jnp.where(three, 0.0, disc))
+    U = -jnp.where(Q >= 0, 1.0, -1.0) * jnp.cbrt(jnp.abs(Q) / 2.0 + sq)
+    x1 = U - _safe_div(P, 3.0 * U)
+    m = jnp.sqrt(jnp.maximum(-P / 3.0, 0.0))
+    ct = jnp.cos(jnp.arccos(jnp.clip(_safe_div(-Q / 2.0, m**3), -1.0, 1.0)) / 3.0)
+    st = jnp.sqrt(jnp.maximum(1.0 - ct * ct, 0.0))
+    h = 0.8660254037844386 * st  # sqrt(3)/2 sin(t)
+    sh = A / 3.0
+    r = [
+        jnp.where(three, 2.0 * m * ct, x1) - sh,
+        jnp.where(three, m * (-ct + 2.0 * h), jnp.inf),
+        jnp.where(three, m * (-ct - 2.0 * h), jnp.inf),
+    ]
+    r[1] = r[1] - sh
+    r[2] = r[2] - sh
+    out = []
+    for z in r:
+        for _ in range(newton):
+            f = ((a * z + b) * z + c) * z + d
+            df = (3.0 * a * z + 2.0 * b) * z + c
+            step = _safe_div(f, df)
+            z = z - jnp.where(jnp.isfinite(step), step, 0.0)
+        out.append(z)
+    # a == 0: b k^2 + c k + d
+    q = _quadratic_real_roots(b, c, d)
+    return (
+        jnp.where(cubic, out[0], q[0]),
+        jnp.where(cubic, out[1], q[1]),
+        jnp.where(cubic, out[2], jnp.inf),
+    )
+
+
+def _quadratic_real_roots(a, b, c):
+    # real roots of a k^2 + b k + c (a may be 0, then the linear root); non-real -> inf
+    disc = b * b - 4.0 * a * c
+    sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+    q = -0.5 * (b + jnp.where(b >= 0, 1.0, -1.0) * sq)
+    lin = jnp.where(b != 0, -c / jnp.where(b != 0, b, 1.0), jnp.inf)
+    r1 = jnp.where(a != 0, q / jnp.where(a != 0, a, 1.0), lin)
+    r2 = jnp.where((q != 0) & (a != 0), c / jnp.where(q != 0, q, 1.0), jnp.inf)
+    bad = (disc < 0) & (a != 0)
+    return jnp.where(bad, jnp.inf, r1), jnp.where(bad, jnp.inf, r2)
+
+
 def quadratic_roots(al, be):
     """Roots of real monic ``s^2 + al s + be`` as ``(re1, im1, re2, im2)``
     (``im1 >= 0``, ``im2 = -im1``), cancellation-free (Numerical Recipes 5.6)."""
@@ -84,19 +155,8 @@ def quadratic_roots(al, be):
     return re1, im, re2, -im
 
 
-def quartic_factors(a4, a3, a2, a1, a0, iters: int = 2) -> QuadFactors:
-    """Real quadratic factors of ``a4 s^4 + a3 s^3 + a2 s^2 + a1 s + a0``
-    (real scalars, ``a4 != 0``). See the module docstring for the method."""
-    b3, b2, b1, b0 = a3 / a4, a2 / a4, a1 / a4, a0 / a4
-    rho = jnp.maximum(
-        jnp.maximum(jnp.abs(b3), jnp.sqrt(jnp.abs(b2))),
-        jnp.maximum(jnp.cbrt(jnp.abs(b1)), jnp.sqrt(jnp.sqrt(jnp.abs(b0)))),
-    )
-    rho = jnp.where(rho > 0, rho, 1.0)
-    c3 = b3 / rho
-    c2 = b2 / rho**2
-    c1 = b1 / rho**3
-    c0 = b0 / rho**4
+def _closed_form(c3, c2, c1, c0):
+    """Descartes/Ferrari factors of monic ``t^4 + c3 t^3 + c2 t^2 + c1 t + c0``."""
     # depressed quartic t = y - sh: y^4 + p y^2 + q y + r
     sh = c3 / 4.0
     p = c2 - 6.0 * sh**2
@@ -112,10 +172,62 @@ def quartic_factors(a4, a3, a2, a1, a0, iters: int = 2) -> QuadFactors:
     v = jnp.where(bq, 0.5 * (p - d), 0.5 * (p + z - qu))
     w = jnp.where(bq, 0.5 * (p + d), 0.5 * (p + z + qu))
     # back to t: (t + sh)^2 +- u (t + sh) + v|w
-    al1, be1 = 2.0 * sh + u, sh * sh + u * sh + v
-    al2, be2 = 2.0 * sh - u, sh * sh - u * sh + w
+    return 2.0 * sh + u, sh * sh + u * sh + v, 2.0 * sh - u, sh * sh - u * sh + w
+
+
+def _refits(a1, b1, a2, b2, cs):
+    """The factorisation itself, and each factor kept with its partner refitted
+    from the upper (``c3, c2``) or the lower (``c1, c0``) coefficients
+    (Strobach 2010, sec. 3): a factor the closed form got right then fixes the
+    other even when the other lost all its digits to cancellation."""
+    c3, c2, c1, c0 = cs
+    out = [(a1, b1, a2, b2)]
+    for A, Bq in ((a1, b1), (a2, b2)):
+        B_lo = _safe_div(c0, Bq)
+        out.append((A, Bq, _safe_div(c1 - A * B_lo, Bq), B_lo))
+        A_up = c3 - A
+        out.append((A, Bq, A_up, c2 - Bq - A * A_up))
+    return out
+
+
+def quartic_factors(a4, a3, a2, a1, a0, iters: int = 2) -> QuadFactors:
+    """Real quadratic factors of ``a4 s^4 + a3 s^3 + a2 s^2 + a1 s + a0``
+    (real scalars, ``a4 != 0``). See the module docstring for the method.
+
+    Initial factorisation: the closed form applied to the quartic (accurate for
+    the roots of large modulus) and to its reverse ``t^4 p(1/t)`` (accurate for
+    the small ones), each with the refits of :func:`_refits`; of these ten
+    candidates the one of least backward error starts the Newton steps. With
+    the reverse the failure rate on quartics whose roots span 1e-3..1e6 (both
+    half planes) drops from ~5 % to 0 in 3000 (``tests/test_roots.py``).
+    """
+    b3, b2, b1, b0 = a3 / a4, a2 / a4, a1 / a4, a0 / a4
+    rho = jnp.maximum(
+        jnp.maximum(jnp.abs(b3), jnp.sqrt(jnp.abs(b2))),
+        jnp.maximum(jnp.cbrt(jnp.abs(b1)), jnp.sqrt(jnp.sqrt(jnp.abs(b0)))),
+    )
+    rho = jnp.where(rho > 0, rho, 1.0)
+    cs = (b3 / rho, b2 / rho**2, b1 / rho**3, b0 / rho**4)
+    c3, c2, c1, c0 = cs
+    cands = _refits(*_closed_form(*cs), cs)
+    # reverse: roots 1/t, monic after dividing by c0 (c0 = 0 leaves garbage
+    # candidates that the backward-error selection discards)
+    ic0 = _safe_div(1.0, c0)
+    g1, h1, g2, h2 = _closed_form(c1 * ic0, c2 * ic0, c3 * ic0, ic0)
+    # factor t'^2 + g t' + h of the reverse is t^2 + (g/h) t + 1/h here
+    ih1, ih2 = _safe_div(1.0, h1), _safe_div(1.0, h2)
+    cands += _refits(g1 * ih1, ih1, g2 * ih2, ih2, cs)
+    inv = tuple(1.0 / (jnp.abs(ck) + 1e-300) for ck in cs)
+    best = cands[0]
+    err = _backward_error(_residual(*best, *cs), inv)
+    for cand in cands[1:]:
+        e = _backward_error(_residual(*cand, *cs), inv)
+        m = e < err
+        best = tuple(jnp.where(m, x, y) for x, y in zip(cand, best, strict=True))
+        err = jnp.where(m, e, err)
+    al1, be1, al2, be2 = best
     for _ in range(iters):
-        al1, be1, al2, be2 = _newton_factors(al1, be1, al2, be2, c3, c2, c1, c0)
+        al1, be1, al2, be2, err = _newton_factors(al1, be1, al2, be2, err, cs, inv)
     return QuadFactors(al1 * rho, be1 * rho**2, al2 * rho, be2 * rho**2)
 
 
@@ -129,43 +241,70 @@ def _residual(a1, b1, a2, b2, c3, c2, c1, c0):
     )
 
 
-def _backward_error(res, cs):
+def _backward_error(res, inv):
     # coefficient-wise relative backward error: small coefficients fix small
-    # roots, so an absolute measure would not see them
+    # roots, so an absolute measure would not see them (inv = 1/|c_k|, precomputed)
     err = 0.0
-    for rk, ck in zip(res, cs):
-        err = err + jnp.abs(rk) / (jnp.abs(ck) + 1e-300)
+    for rk, ik in zip(res, inv, strict=True):
+        err = err + jnp.abs(rk) * ik
     return jnp.where(jnp.isfinite(err), err, jnp.inf)
 
 
-def _newton_factors(a1, b1, a2, b2, c3, c2, c1, c0):
-    cs = (c3, c2, c1, c0)
-    r1, r2, r3, r4 = res = _residual(a1, b1, a2, b2, *cs)
+def _newton_factors(a1, b1, a2, b2, err, cs, inv):
+    """One safeguarded Newton step on the factorisation; ``err`` is the
+    backward error of the current factors, returned updated."""
+    r1, r2, r3, r4 = _residual(a1, b1, a2, b2, *cs)
     # Jacobian solve in closed form (sympy); det = resultant of the factors
     det = a1 * a1 * b2 - a1 * a2 * b1 - a1 * a2 * b2 + a2 * a2 * b1 + (b1 - b2) ** 2
     x1 = (
-        a1 * a1 * b2 * r1 - a1 * a2 * b1 * r1 - a1 * b2 * r2 + a1 * r4 + a2 * b1 * r2
-        - a2 * r4 + b1 * b1 * r1 - b1 * b2 * r1 - b1 * r3 + b2 * r3
+        a1 * a1 * b2 * r1
+        - a1 * a2 * b1 * r1
+        - a1 * b2 * r2
+        + a1 * r4
+        + a2 * b1 * r2
+        - a2 * r4
+        + b1 * b1 * r1
+        - b1 * b2 * r1
+        - b1 * r3
+        + b2 * r3
     )
     y1 = (
-        a1 * a1 * r4 - a1 * a2 * r4 + a1 * b1 * b2 * r1 - a1 * b1 * r3 - a2 * b1 * b1 * r1
-        + a2 * b1 * r3 + b1 * b1 * r2 - b1 * b2 * r2 - b1 * r4 + b2 * r4
+        a1 * a1 * r4
+        - a1 * a2 * r4
+        + a1 * b1 * b2 * r1
+        - a1 * b1 * r3
+        - a2 * b1 * b1 * r1
+        + a2 * b1 * r3
+        + b1 * b1 * r2
+        - b1 * b2 * r2
+        - b1 * r4
+        + b2 * r4
     )
     y2 = (
-        -a1 * a2 * r4 - a1 * b2 * b2 * r1 + a1 * b2 * r3 + a2 * a2 * r4 + a2 * b1 * b2 * r1
-        - a2 * b2 * r3 - b1 * b2 * r2 + b1 * r4 + b2 * b2 * r2 - b2 * r4
+        -a1 * a2 * r4
+        - a1 * b2 * b2 * r1
+        + a1 * b2 * r3
+        + a2 * a2 * r4
+        + a2 * b1 * b2 * r1
+        - a2 * b2 * r3
+        - b1 * b2 * r2
+        + b1 * r4
+        + b2 * b2 * r2
+        - b2 * r4
     )
-    inv = _safe_div(1.0, det)
-    x1 = x1 * inv
-    n1, m1, n2, m2 = a1 + x1, b1 + y1 * inv, a2 + (r1 - x1), b2 + y2 * inv
+    idet = _safe_div(1.0, det)
+    x1 = x1 * idet
+    n1, m1, n2, m2 = a1 + x1, b1 + y1 * idet, a2 + (r1 - x1), b2 + y2 * idet
     # safeguard: an ill-conditioned Jacobian (nearly shared roots) can throw the
-    # step far off; keep it only if it lowers the backward error
-    better = _backward_error(_residual(n1, m1, n2, m2, *cs), cs) <= _backward_error(res, cs)
+    # step far off; keep it only if it does not raise the backward error
+    e = _backward_error(_residual(n1, m1, n2, m2, *cs), inv)
+    better = e <= err
     return (
         jnp.where(better, n1, a1),
         jnp.where(better, m1, b1),
         jnp.where(better, n2, a2),
         jnp.where(better, m2, b2),
+        jnp.minimum(e, err),
     )
 
 

@@ -29,9 +29,9 @@ from collections.abc import Mapping
 import jax
 import jax.numpy as jnp
 
-from .model import CharPoly, char_poly, char_poly_kp, numerator
+from .model import CharPoly, char_poly, char_poly_kp
 from .params import FIELDS, NONNEGATIVE_FIELDS, POSITIVE_FIELDS, Params, validate
-from .roots import quadratic_roots, quartic_factors, quartic_roots
+from .roots import cubic_real_roots, quadratic_roots, quartic_factors, quartic_roots
 
 __all__ = [
     "MARGINAL_RTOL",
@@ -107,14 +107,38 @@ def _coef_margin(P: CharPoly, Q: CharPoly, K_p):
     return m
 
 
+# Optimal 12-comparator sorting network for 6 inputs (Knuth, TAOCP 3, 5.3.4);
+# elementwise min/max vectorise, unlike XLA's per-row sort. tests/test_stability.py
+# checks it on all 2^6 zero-one inputs (the 0-1 principle).
+SORT6 = ((1, 2), (4, 5), (0, 2), (3, 5), (0, 1), (3, 4), (2, 5), (0, 3), (1, 4), (2, 4), (1, 3), (2, 3))
+
+
+def _sort6(x):
+    x = list(x)
+    for i, j in SORT6:
+        x[i], x[j] = jnp.minimum(x[i], x[j]), jnp.maximum(x[i], x[j])
+    return x
+
+
 def max_stable_K_p(p: Params):
     """Supremum of the K_p > 0 that make the loop stable, the other parameters
     fixed: ``inf`` where every large K_p is stable, 0 where no K_p > 0 is.
+    Elementwise: any broadcast shape, under ``vmap`` or not; [1/(kg m^2)].
 
-    Exact up to root-finding: the coefficients are affine in K_p, so ``H2`` is
-    a quadratic and ``Delta3`` a cubic in K_p. Their positive real roots and
-    those of the coefficients split (0, inf) into at most 10 intervals on each
-    of which the verdict is constant; it is evaluated at one point inside each.
+    Exact up to root-finding. The coefficients are affine in K_p, ``a_k = p_k
+    + K_p q_k`` (:func:`rtobjax.model.char_poly_kp`), so ``Delta3 = a1 H2 - a3^2
+    a0`` is a cubic in K_p. With ``a4 = J > 0``, the loop is stable iff
+    ``a3, a2, a1, a0 > 0`` and ``Delta3 > 0`` (these imply ``H2 > 0``: ``a1 H2
+    = Delta3 + a3^2 a0 > 0``), and ``a0 = K_p q0`` has the sign of ``q0`` for
+    every K_p > 0. So the verdict can change only at the (at most 6) positive
+    roots of ``a3, a2, a1`` and ``Delta3``; they split (0, inf) into at most 7
+    intervals, on each of which the full Routh verdict is evaluated once, at
+    the midpoint. The answer is the right end of the last stable interval.
+
+    The stable set in K_p need not be an interval: on wide random draws with
+    mismatch, ~7 % of the points with ``inf`` are stable for small K_p,
+    unstable in a middle band and stable again beyond it. ``inf`` then still
+    means "every K_p above some value is stable", not "every K_p is stable".
     """
     P, Q = char_poly_kp(p)
     a4 = P.a4
@@ -122,70 +146,30 @@ def max_stable_K_p(p: Params):
     h2 = Q.a3 * Q.a2
     h1 = P.a3 * Q.a2 + Q.a3 * P.a2 - a4 * Q.a1
     h0 = P.a3 * P.a2 - a4 * P.a1
-    # Delta3(k) = a1 H2 - a3^2 a0, with a0 = k q0
+    # Delta3(k) = (p1 + k q1) H2(k) - (p3 + k q3)^2 k q0   (p0 = 0)
     d3 = Q.a1 * h2 - Q.a3 * Q.a3 * Q.a0
     d2 = Q.a1 * h1 + P.a1 * h2 - 2.0 * P.a3 * Q.a3 * Q.a0
     d1 = Q.a1 * h0 + P.a1 * h1 - P.a3 * P.a3 * Q.a0
     d0 = P.a1 * h0
-    cands = [_safe_neg_ratio(P[k], Q[k]) for k in range(1, 5)]
-    cands += _quadratic_real_roots(h2, h1, h0)
-    cands += _cubic_real_roots(d3, d2, d1, d0)
     inf = jnp.inf
-    b = jnp.sort(jnp.stack([jnp.where((c > 0) & jnp.isfinite(c), c, inf) for c in cands]))
-    lo = jnp.concatenate([jnp.zeros(1), b])
-    hi = jnp.concatenate([b, jnp.full(1, inf)])
-    mid = jnp.where(jnp.isfinite(hi), 0.5 * (lo + hi), 2.0 * lo + 1.0)
-    mid = jnp.where(jnp.isfinite(lo), mid, inf)
-
-    def stable_at(k):
-        return routh(CharPoly(*(pk + k * qk for pk, qk in zip(P, Q))))[2]
-
-    st = jax.vmap(stable_at)(mid) & jnp.isfinite(mid)
-    # right end of the last stable interval
-    last = jnp.max(jnp.where(st, hi, -1.0))
+    cands = [_safe_neg_ratio(P[k], Q[k]) for k in (1, 2, 3)]
+    cands += list(cubic_real_roots(d3, d2, d1, d0))
+    b = _sort6([jnp.where((c > 0) & jnp.isfinite(c), c, inf) for c in cands])
+    lo = [jnp.zeros_like(b[0])] + b
+    hi = b + [jnp.full_like(b[0], inf)]
+    last = jnp.full_like(b[0], -1.0)
+    for lo_k, hi_k in zip(lo, hi, strict=True):
+        mid = jnp.where(jnp.isfinite(hi_k), 0.5 * (lo_k + hi_k), 2.0 * lo_k + 1.0)
+        st = routh(CharPoly(*(pk + mid * qk for pk, qk in zip(P, Q, strict=True))))[2]
+        st = st & jnp.isfinite(mid)
+        # intervals come in increasing order: a later stable one overrides
+        last = jnp.where(st, hi_k, last)
     return jnp.where(last < 0, 0.0, last)
 
 
 def _safe_neg_ratio(pk, qk):
     ok = qk != 0
     return jnp.where(ok, -pk / jnp.where(ok, qk, 1.0), jnp.inf)
-
-
-def _quadratic_real_roots(a, b, c):
-    # real roots of a k^2 + b k + c (a may be 0); non-real -> inf
-    disc = b * b - 4.0 * a * c
-    sq = jnp.sqrt(jnp.maximum(disc, 0.0))
-    q = -0.5 * (b + jnp.where(b >= 0, 1.0, -1.0) * sq)
-    r1 = jnp.where(a != 0, q / jnp.where(a != 0, a, 1.0), _safe_neg_ratio(c, b))
-    r2 = jnp.where(q != 0, c / jnp.where(q != 0, q, 1.0), jnp.inf)
-    r2 = jnp.where(a != 0, r2, jnp.inf)
-    bad = (disc < 0) & (a != 0)
-    return [jnp.where(bad, jnp.inf, r1), jnp.where(bad, jnp.inf, r2)]
-
-
-def _cubic_real_roots(a, b, c, d):
-    # real roots of a k^3 + b k^2 + c k + d via the quartic solver on k * cubic
-    # (one extra root at 0, dropped by the k > 0 filter), each polished by Newton
-    a_ = jnp.where(a != 0, a, 1.0)
-    f = quartic_factors(a_, b, c, d, jnp.zeros_like(d))
-    roots = []
-    for al, be in ((f.al1, f.be1), (f.al2, f.be2)):
-        re1, im1, re2, _ = quadratic_roots(al, be)
-        roots += [jnp.where(im1 == 0, re1, jnp.inf), jnp.where(im1 == 0, re2, jnp.inf)]
-    out = []
-    for r in roots:
-        for _ in range(2):
-            fr = ((a * r + b) * r + c) * r + d
-            dfr = (3.0 * a * r + 2.0 * b) * r + c
-            ok = (dfr != 0) & jnp.isfinite(r)
-            step = jnp.where(ok, fr / jnp.where(ok, dfr, 1.0), 0.0)
-            r = r - jnp.where(jnp.isfinite(step), step, 0.0)
-        out.append(jnp.where(a != 0, r, jnp.inf))
-    # a == 0: the cubic is a quadratic
-    q = _quadratic_real_roots(b, c, d)
-    out[0] = jnp.where(a != 0, out[0], q[0])
-    out[1] = jnp.where(a != 0, out[1], q[1])
-    return out
 
 
 def minimum_phase(p: Params):
@@ -212,7 +196,7 @@ def analyze_point(p: Params) -> dict[str, jnp.ndarray]:
     f1, c1, stable, paper, margin = routh(c)
     P, Q = char_poly_kp(p)
     margin = jnp.minimum(margin, _coef_margin(P, Q, p.K_p))
-    f = quartic_factors(*c, iters=3)
+    f = quartic_factors(*c, iters=2)
     # per factor: spectral abscissa, min damping, modulus of the dominant root
     best_re, zeta, wn = -jnp.inf, jnp.inf, jnp.nan
     for al, be in ((f.al1, f.be1), (f.al2, f.be2)):
@@ -236,9 +220,7 @@ def analyze_point(p: Params) -> dict[str, jnp.ndarray]:
         "max_stable_K_p": max_stable_K_p(p),
         "minimum_phase": minimum_phase(p),
     }
-    out = {
-        k: (v & valid) if v.dtype == jnp.bool_ else jnp.where(valid, v, nan) for k, v in out.items()
-    }
+    out = {k: (v & valid) if v.dtype == jnp.bool_ else jnp.where(valid, v, nan) for k, v in out.items()}
     out["valid"] = valid
     return out
 
@@ -256,7 +238,7 @@ def _analyze_flat(p: Params):
 
 @jax.jit
 def _poles_flat(p: Params):
-    return jax.vmap(lambda q: quartic_roots(*char_poly(q), iters=3))(p)
+    return jax.vmap(lambda q: quartic_roots(*char_poly(q), iters=2))(p)
 
 
 def analyze(params: Params) -> Mapping[str, jnp.ndarray]:

@@ -15,8 +15,8 @@ import mpmath
 import numpy as np
 import pytest
 import sympy as sp
-
 from helpers import RTOL_COEF, log_uniform
+
 from rtobjax import Params, analyze, char_poly, numerator, state_space
 from rtobjax.model import char_poly_kp
 

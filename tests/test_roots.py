@@ -1,0 +1,137 @@
+"""The jnp quartic solver against numpy (LAPACK) and against known roots."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import RTOL_ROOT, log_uniform, match_roots, rel_root_error
+
+from rtobjax import Params, char_poly, poles
+from rtobjax.roots import cubic_max_real_root, cubic_real_roots, quadratic_roots, quartic_roots
+
+_qr = jax.jit(jax.vmap(quartic_roots))
+
+
+def _roots_from(r):
+    """Real quartic coefficients (a4..a0) with the given roots (n, 4), via numpy."""
+    return np.real(np.array([np.poly(x) for x in r])).T
+
+
+def _random_root_sets(rng, n):
+    # conjugate pairs and real roots with moduli spanning 1e-3..1e6, both signs
+    out = []
+    for _ in range(n):
+        kind = rng.integers(3)
+        m = log_uniform(rng, 1e-3, 1e6, 4) * rng.choice([-1.0, 1.0], 4)
+        if kind == 0:
+            out.append(m)
+        elif kind == 1:
+            ang = rng.uniform(0, np.pi)
+            out.append([m[0] * np.exp(1j * ang), m[0] * np.exp(-1j * ang), m[2], m[3]])
+        else:
+            a1, a2 = rng.uniform(0, np.pi, 2)
+            out.append(
+                [
+                    m[0] * np.exp(1j * a1),
+                    m[0] * np.exp(-1j * a1),
+                    m[2] * np.exp(1j * a2),
+                    m[2] * np.exp(-1j * a2),
+                ]
+            )
+    return np.array(out, complex)
+
+
+def test_quartic_known_roots_wide_span():
+    rng = np.random.default_rng(10)
+    r = _random_root_sets(rng, 3000)
+    c = _roots_from(r)
+    got = np.asarray(_qr(*(jnp.asarray(x) for x in c)))
+    ref = np.array([np.roots(ck) for ck in c.T])
+    # compare with numpy's roots of the same (rounded) coefficients: both see the
+    # same perturbed polynomial, so this isolates the solver's own error
+    err = np.array([rel_root_error(g, f) for g, f in zip(got, ref, strict=True)])
+    assert np.quantile(err, 0.999) < RTOL_ROOT
+    # and every root is accurate relative to the largest root (norm-wise bound)
+    scale = np.max(np.abs(ref), axis=1)
+    err_abs = np.array([match_roots(g, f, s) for g, f, s in zip(got, ref, scale, strict=True)])
+    assert np.max(err_abs) < 1e-12
+
+
+def test_quartic_paper_coefficients_vs_numpy():
+    # the paper's sweeps: Table I/II, K_p and cut-offs over decades, both inertias
+    rng = np.random.default_rng(11)
+    n = 20000
+    env = rng.integers(4, size=n)
+    K_env = np.array([10.0, 100.0, 1000.0, 1000.0])[env]
+    B = np.array([0.01, 0.01, 0.01, 0.1])[env]
+    p = Params(
+        J=rng.choice([0.00072, 0.0072], n),
+        B=B,
+        K_env=K_env,
+        g_d=log_uniform(rng, 1.0, 1e4, n),
+        g_r=log_uniform(rng, 1.0, 1e4, n),
+        K_p=log_uniform(rng, 1e-2, 1e4, n),
+    )
+    got = np.asarray(poles(p))
+    c = np.array(char_poly(p)).T
+    ref = np.array([np.roots(ck) for ck in c])
+    err = np.array([rel_root_error(g, f) for g, f in zip(got, ref, strict=True)])
+    assert np.max(err) < RTOL_ROOT, np.argmax(err)
+
+
+def test_poles_sorted_and_conjugate():
+    p = Params.preset("hard", K_p=400.0, g_d=np.geomspace(10, 1e4, 64), g_r=300.0)
+    z = np.asarray(poles(p))
+    assert z.shape == (64, 4)
+    assert np.all(np.diff(z.real, axis=1) <= 0)
+    # the set is closed under conjugation
+    for row in z:
+        assert match_roots(np.conj(row), row) < 1e-12
+
+
+def test_double_and_zero_roots():
+    # exact double roots: any solver gets ~sqrt(eps); the step must not blow up
+    c = _roots_from(np.array([[-1.0, -1.0, -2.0, -3.0], [-5.0, -5.0, -5.0, -5.0], [0.0, -1.0, -2.0, -4.0]]))
+    got = np.asarray(_qr(*(jnp.asarray(x) for x in c)))
+    ref = [[-1, -1, -2, -3], [-5, -5, -5, -5], [0, -1, -2, -4]]
+    for g, f in zip(got, ref, strict=True):
+        assert match_roots(g, np.array(f, complex), 5.0) < 1e-3
+        assert np.all(np.isfinite(g))
+
+
+def test_quadratic_roots_cancellation_free():
+    al = np.array([1e8, -3.0, 2.0, 0.0])
+    be = np.array([1.0, 2.0, 5.0, 4.0])
+    re1, im1, re2, im2 = (np.asarray(x) for x in quadratic_roots(jnp.asarray(al), jnp.asarray(be)))
+    for k in range(4):
+        got = np.array([re1[k] + 1j * im1[k], re2[k] + 1j * im2[k]])
+        ref = np.roots([1.0, al[k], be[k]])
+        assert rel_root_error(got, ref) < 1e-14
+
+
+def test_cubics_vs_numpy():
+    rng = np.random.default_rng(12)
+    r = log_uniform(rng, 1e-3, 1e3, (3000, 3)) * rng.choice([-1.0, 1.0], (3000, 3))
+    # a third have one real and a complex pair
+    cplx = rng.random(3000) < 0.33
+    c = np.array([np.real(np.poly(x)) for x in r])
+    r2 = np.array([[x[0], x[1] + 1j * x[2], x[1] - 1j * x[2]] for x in r])
+    c[cplx] = np.real(np.array([np.poly(x) for x in r2[cplx]]))
+    a, b, d = c[:, 1], c[:, 2], c[:, 3]
+    zmax = np.asarray(jax.vmap(cubic_max_real_root)(a, b, d))
+    roots3 = np.stack([np.asarray(x) for x in jax.vmap(cubic_real_roots)(np.ones(3000), a, b, d)], 1)
+    for k in range(3000):
+        ref = np.roots(c[k])
+        real = np.sort(ref[np.abs(ref.imag) <= 1e-9 * np.abs(ref)].real)
+        scale = np.max(np.abs(ref))
+        assert abs(zmax[k] - real[-1]) <= 1e-10 * scale, k
+        got = np.sort(roots3[k][np.isfinite(roots3[k])])
+        assert got.shape == real.shape, k
+        np.testing.assert_allclose(got, real, rtol=0, atol=1e-10 * scale)
+
+
+@pytest.mark.parametrize("scale", [1e-6, 1.0, 1e6])
+def test_quartic_scale_invariant(scale):
+    c = np.array([1.0, 10.0, 35.0, 50.0, 24.0]) * scale  # roots -1, -2, -3, -4
+    got = np.asarray(quartic_roots(*(jnp.asarray(x) for x in c)))
+    np.testing.assert_allclose(np.sort(got.real), [-4, -3, -2, -1], rtol=1e-14)
