@@ -916,6 +916,28 @@ def to_markdown(g: Guidelines, level: int = 2) -> str:
             "margin uses the spectral abscissa only.",
             "",
         ]
+    L += [f"{h}# Guidelines in brief (robust over every environment / mismatch case given)", ""]
+    for r in g.robust:
+        lab = _label(r.design, [k for k in r.design if k != "K_t"])
+        n = len(r.cases)
+        if not r.stable_count:
+            L.append(f"- {lab}: no (g_d, g_r) on the grid is stable in all {n} cases; lower K_p.")
+            continue
+        fr = [b for b in r.bands if b["stable_fraction"] is not None]
+        best_fr = max(b["stable_fraction"] for b in fr)
+        names = "', '".join(b["name"] for b in fr if b["stable_fraction"] == best_fr)
+        top = {"name": names, "stable_fraction": best_fr}
+        pick = r.recommended or r.best
+        what = "recommended" if r.recommended else "best (none meets the requirement in every case)"
+        edge = f", on the grid edge ({', '.join(pick['grid_edge'])})" if pick.get("grid_edge") else ""
+        L.append(
+            f"- {lab}: {what} (g_d, g_r) = ({_g(pick['g_d'])}, {_g(pick['g_r'])}) rad/s, "
+            f"rho = {_g(pick['ratio'])}, worst-case sa = {_g(pick['spectral_abscissa'])} 1/s, "
+            f"worst-case Kp* = {_g(pick['max_stable_K_p'])}{edge}; stable in all {n} cases on "
+            f"{_pct(r.stable_fraction)} % of the plane, most of all in '{top['name']}' "
+            f"({_pct(top['stable_fraction'])} % of the band)."
+        )
+    L.append("")
     L += [
         f"{h}# Verdicts on the paper's claims",
         "",
