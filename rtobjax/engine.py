@@ -15,6 +15,7 @@ disk and writes the HDF5 atlas.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterable, Iterator
 
@@ -53,40 +54,81 @@ def _point_fn(spec: SweepSpec):
 
 
 def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
-    """Compiled ``kernel(start) -> {metric: (kernel_size,) array}`` in the
-    storage dtypes (bools as uint8)."""
+    """Compiled ``kernel(chunk) -> {metric: (kernel_size,) array}`` in the
+    storage dtypes (bools as uint8).
+
+    A chunk is one tile of the layout: its leading indices are constants and
+    its points form the block ``(tile, *trailing axes)``, so the kernel builds
+    each axis' values by broadcasting a (dynamic) slice of the coordinates; no
+    integer division or gather per point (``unravel_index`` over int64 costs
+    more than the Routh-Hurwitz test itself on a CPU).
+    """
     devices = list(devices if devices is not None else jax.local_devices())
     names = list(spec.axes)
-    coords = [jnp.asarray(v, dtype=jnp.float64) for v in spec.axes.values()]
-    shape = spec.shape
-    n = spec.size
-    fixed = {k: v for k, v in spec.fixed.items() if k in FIELDS or k in EXTRA_PARAMS}
+    k = layout.split_axis
+    tile = layout.tile
+    runs = layout.tiles_per_run
+    block = (tile,) + spec.shape[k + 1 :]
+    n_block = math.prod(block)
+    size = layout.kernel_size
+    coords = []
+    for i, v in enumerate(spec.axes.values()):
+        v = np.asarray(v, dtype=np.float64)
+        if i == k:  # pad the split axis so the last tile's slice stays in bounds
+            v = np.concatenate([v, np.full(runs * tile - len(v), v[-1])])
+        coords.append(jnp.asarray(v))
+    fixed = {n: v for n, v in spec.fixed.items() if n in FIELDS or n in EXTRA_PARAMS}
+    fixed_names = list(fixed)
+    fixed_vals = jnp.asarray([fixed[n] for n in fixed_names], dtype=jnp.float64)
     dtypes = spec.outputs()
     point = _point_fn(spec)
-    size = layout.kernel_size
     sharding = None
     if len(devices) > 1:
         mesh = jax.sharding.Mesh(np.array(devices), ("points",))
         sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("points"))
 
-    fixed_names = list(fixed)
-    fixed_vals = jnp.asarray([fixed[k] for k in fixed_names], dtype=jnp.float64)
+    def axis_values(i, lead, k0):
+        c = coords[i]
+        if i < k:
+            v = jnp.broadcast_to(c[lead[i]], block)
+        else:
+            if i == k:
+                c = jax.lax.dynamic_slice(c, (k0,), (tile,))
+            shp = [1] * len(block)
+            shp[i - k] = c.shape[0]
+            v = jnp.broadcast_to(c.reshape(shp), block)
+        v = v.reshape(-1)
+        if size > n_block:  # device/SIMD padding: repeat the last point
+            v = jnp.concatenate([v, jnp.broadcast_to(v[-1], (size - n_block,))])
+        return v
 
     # fixed values are an argument, not constants baked into the program, so
     # XLA cannot fold them into expressions differently from rtobjax.analyze
-    def kernel(start, fixed_vals):
-        idx = jnp.minimum(start + jnp.arange(size, dtype=jnp.int64), n - 1)
+    def kernel(lead, k0, fixed_vals):
+        values = {name: axis_values(i, lead, k0) for i, name in enumerate(names)}
+        for i, n in enumerate(fixed_names):
+            values[n] = jnp.broadcast_to(fixed_vals[i], (size,))
         if sharding is not None:
-            idx = jax.lax.with_sharding_constraint(idx, sharding)
-        sub = jnp.unravel_index(idx, shape)
-        values = {name: c[i] for name, c, i in zip(names, coords, sub)}
-        for i, k in enumerate(fixed_names):
-            values[k] = jnp.broadcast_to(fixed_vals[i], (size,))
+            values = {n: jax.lax.with_sharding_constraint(v, sharding) for n, v in values.items()}
         out = jax.vmap(point)(values)
-        return {k: out[k].astype(dtypes[k]) for k in dtypes}
+        return {m: out[m].astype(dtypes[m]) for m in dtypes}
 
     jitted = jax.jit(kernel)
-    return lambda start: jitted(start, fixed_vals)
+
+    def call(c: int):
+        lead, t = _lead_index(layout, c)
+        return jitted(jnp.asarray(lead, dtype=jnp.int32), jnp.int32(t * tile), fixed_vals)
+
+    return call
+
+
+def _lead_index(layout: Layout, c: int):
+    lead, t = divmod(c, layout.tiles_per_run)
+    idx = []
+    for d in reversed(layout.shape[: layout.split_axis]):
+        lead, r = divmod(lead, d)
+        idx.append(r)
+    return idx[::-1] or [0], t
 
 
 def iter_chunks(
@@ -102,7 +144,7 @@ def iter_chunks(
     pending = None
     for c in chunks:
         start, count, _ = layout.chunk(c)
-        fut = kernel(jnp.int64(start))
+        fut = kernel(c)
         if pending is not None:
             yield _materialize(*pending)
         pending = (c, start, count, fut)
