@@ -342,3 +342,19 @@ def test_bad_inputs(tmp_path, capsys, small_atlases, synth):
     _run_bad(capsys, ["guidelines", synth[0], conf, *outs], conf, "g_d axis", synth[0])
     assert not md.exists() and not js.exists()
     assert list(tmp_path.glob(".o.*")) == []
+
+
+def test_bandwidth_and_cutoff_requirements(tmp_path):
+    st, sa, mk, paper = synthetic_planes(GRID, GRID, 10.0)
+    gd, gr = np.meshgrid(GRID, GRID, indexing="ij")
+    bw = gd.copy()  # a stand-in "force bandwidth" that grows with g_d
+    m = {"stable": st, "spectral_abscissa": sa, "max_stable_K_p": mk, "force_bandwidth": bw}
+    fixed = {"J": 0.00072, "K_t": 0.135, "B": 0.01, "B_n": 0.0, "K_p": K_P, "K_env": 10.0}
+    path = write_atlas(tmp_path / "bw.h5", {"g_d": GRID, "g_r": GRID}, m, fixed)
+    with rtobjax.open_atlas(path) as a:
+        (s,) = G.slice_guidelines(a, min_bandwidth=100.0, max_cutoff=500.0)
+    meets = st & (mk >= 2 * K_P) & (bw >= 100.0) & (gd <= 500.0) & (gr <= 500.0)
+    i, j = np.unravel_index(np.argmin(np.where(meets, sa, np.inf)), sa.shape)
+    assert (s.recommended["g_d"], s.recommended["g_r"]) == (GRID[i], GRID[j])
+    assert s.recommended["bandwidth"] >= 100.0 and "force_bandwidth >= 100" in s.requirement
+    assert s.n_candidates == meets.sum()
