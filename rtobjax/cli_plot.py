@@ -50,7 +50,8 @@ def _default_axes(atlas, x, y):
     "where",
     multiple=True,
     metavar="NAME=VALUE",
-    help="Fix another axis at its coordinate nearest VALUE (repeatable); unfixed axes take their first value.",
+    help="Fix another axis at its coordinate nearest VALUE "
+    "(repeatable); unfixed axes take their first value.",
 )
 @click.option("--surface", is_flag=True, help="3-D surface instead of a 2-D map.")
 @click.option("--facet", default=None, metavar="AXIS", help="Small multiples over the values of AXIS.")

@@ -239,9 +239,18 @@ def guidelines_section(atlas_paths) -> str | None:
 
 
 def run_paper(
-    out="results/paper", *, pdf: bool = False, grid: int | None = None, progress: bool = True
+    out="results/paper",
+    *,
+    pdf: bool = False,
+    grid: int | None = None,
+    progress: bool = True,
+    only: tuple[str, ...] | None = None,
 ) -> Path:
-    """Run the whole study into ``out``; returns the path of REPORT.md."""
+    """Run the whole study into ``out``; returns the path of REPORT.md.
+
+    ``grid``: points per g_d/g_r axis (default: the sweep files'; see the
+    module docstring); ``only``: a subset of the :data:`ENVIRONMENTS` keys
+    (for quick tests; ``fig4_soft`` is always kept, Fig. 9 needs it)."""
     from . import plots
     from .atlas import open_atlas
     from .store import run_sweep
@@ -253,7 +262,15 @@ def run_paper(
         (out / "atlases").mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise InputError(f"--out {out}: cannot create the folder ({e.strerror})") from None
-    specs = [(key, env, fig, paper_sweep(fname, grid)) for key, env, fname, fig in ENVIRONMENTS]
+    envs = ENVIRONMENTS
+    if only is not None:
+        bad = [k for k in only if k not in {e[0] for e in ENVIRONMENTS}]
+        if bad:
+            raise InputError(
+                f"only: unknown figure {bad[0]!r} (known: {', '.join(e[0] for e in ENVIRONMENTS)})"
+            )
+        envs = [e for e in ENVIRONMENTS if e[0] in only or e[0] == "fig4_soft"]
+    specs = [(key, env, fig, paper_sweep(fname, grid)) for key, env, fname, fig in envs]
     timings = {}
 
     # 1. sweeps
@@ -267,7 +284,6 @@ def run_paper(
 
     # 2. stability figures
     t0 = time.perf_counter()
-    figs = []  # (file stem, ...)
     numbers = {}
     n_fig = 3 * len(specs) + 1
     bar = _progress(progress, n_fig, "figures")
@@ -282,7 +298,7 @@ def run_paper(
         return f"{stem}.png"
 
     shape = None
-    for key, env, fig_name, _spec in specs:
+    for key, _env, fig_name, _spec in specs:
         with open_atlas(paths[key]) as a:
             shape = a.shape
             numbers[key] = _panel_numbers(a)
@@ -302,7 +318,7 @@ def run_paper(
     gl = None
     gl_err = None
     try:
-        gl = guidelines_section([paths[k] for k, *_ in ENVIRONMENTS])
+        gl = guidelines_section([paths[k] for k, *_ in specs])
     except Exception as e:  # noqa: BLE001 - another module's failure must not lose the figures
         gl_err = f"{type(e).__name__}: {' '.join(str(e).split())[:300]}"
     timings["guidelines"] = time.perf_counter() - t0
@@ -326,7 +342,7 @@ def _summary_figure(specs, numbers, size_px=(1800, 800), dpi=150):
     from .plots import COLORS
 
     fig = Figure(figsize=(size_px[0] / dpi, size_px[1] / dpi), dpi=dpi, layout="constrained")
-    axs = fig.subplots(1, len(specs), sharey=True)
+    axs = fig.subplots(1, len(specs), sharey=True, squeeze=False)[0]
     for ax, (key, env, fig_name, _s) in zip(axs, specs, strict=True):
         rows = numbers[key]
         x = np.arange(len(rows))
@@ -424,7 +440,8 @@ def _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf) -> str:
         "`atlases/` and the simulations of this run.\n"
     )
     L.append(
-        f"Sweeps: the shipped `sweeps/paper_fig*.toml`, J x K_p x g_d x g_r = 2 x 3 x {ng} x {ng} points each, "
+        f"Sweeps: the shipped `sweeps/paper_fig*.toml`, J x K_p x g_d "
+        f"x g_r = 2 x 3 x {ng} x {ng} points each, "
         "g_d and g_r log-spaced over 10 .. 10^4 rad/s (the paper does not give its axes' range)"
         + (f"; **reduced grid ({grid} per axis)**" if grid else "")
         + ". Fractions are shares of grid points, i.e. of the area of the log-log g_d x g_r plane. "
@@ -451,9 +468,11 @@ def _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf) -> str:
     worst = max(((k, r) for k in numbers for r in numbers[k]), key=lambda kr: kr[1]["false"])
     L.append("")
     L.append(
-        f"![verdict shares](summary_fractions.png)\n\nVerdict shares of every panel of Figs. 4-7: the paper's "
+        f"![verdict shares](summary_fractions.png)\n\nVerdict shares "
+        f"of every panel of Figs. 4-7: the paper's "
         f"criterion calls on average {_pct(np.mean(allf))} of each plane stable where the loop is unstable, "
-        f"at worst {_pct(worst[1]['false'])} ({worst[0]}, J = {worst[1]['J']:g}, K_p = {worst[1]['K_p']:g}).\n"
+        f"at worst {_pct(worst[1]['false'])} ({worst[0]}, J = "
+        f"{worst[1]['J']:g}, K_p = {worst[1]['K_p']:g}).\n"
     )
     for key, env, fig_name, spec in specs:
         rows = numbers[key]
@@ -473,7 +492,8 @@ def _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf) -> str:
             f"surface coloured by the true verdict. For J = {lo_rows[0]['J']:g} the stable share falls from "
             f"{_pct(lo_rows[0]['true'])} at K_p = {lo_rows[0]['K_p']:g} to {_pct(lo_rows[-1]['true'])} at "
             f"K_p = {lo_rows[-1]['K_p']:g}; for J = {hi_rows[0]['J']:g} from {_pct(hi_rows[0]['true'])} to "
-            f"{_pct(hi_rows[-1]['true'])}, while f1 > 0 still covers {_pct(hi_rows[-1]['paper'])} of that last "
+            f"{_pct(hi_rows[-1]['true'])}, while f1 > 0 still covers "
+            f"{_pct(hi_rows[-1]['paper'])} of that last "
             f"panel."
         )
         del lo
@@ -497,11 +517,14 @@ def _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf) -> str:
         L.append("")
     L.append("## Figs. 8 and 9: time domain\n")
     L.append(
-        f"Continuous linear loop (`rtobjax.simulate.simulate`, exact first-order-hold discretisation), unit step "
+        f"Continuous linear loop (`rtobjax.simulate.simulate`, exact "
+        f"first-order-hold discretisation), unit step "
         f"force command at t = 0, {T_END:g} s horizon, {N_STEPS} steps. The paper gives neither command nor "
         "horizon nor the exact values of its runs; we start from Table I (J = 0.00072 kg m^2, K_t = 0.135, "
-        "B = 0.01, K_env = 10, g_d = g_r = 300 rad/s) with K_p = 400 and change one thing at a time. The legend "
-        "gives each run's verdict from its closed-loop poles (max Re(p), the spectral abscissa); dashed curves "
+        "B = 0.01, K_env = 10, g_d = g_r = 300 rad/s) with K_p = 400 "
+        "and change one thing at a time. The legend "
+        "gives each run's verdict from its closed-loop poles (max "
+        "Re(p), the spectral abscissa); dashed curves "
         "are unstable. The plotted output is the RTOB estimate; the y axis is clipped at -0.6 .. 2.2 N m.\n"
     )
     for key, title, fixed, runs in td:

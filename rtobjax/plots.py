@@ -292,7 +292,7 @@ def _centred_symlog(vneg, vpos, lt):
 def _scale(metric: str, kind: str, zs: list[np.ndarray]) -> _Scale:
     if kind == "bool":
         cmap = mcolors.ListedColormap([COLORS["unstable"], COLORS["stable"]])
-        cmap.set_bad("lightgrey")
+        cmap = cmap.with_extremes(bad="lightgrey")
         return _Scale(cmap, mcolors.BoundaryNorm([-0.5, 0.5, 1.5], 2), [0, 1], ["False", "True"])
     fin = np.concatenate([np.asarray(z, dtype=np.float64)[np.isfinite(z)].ravel() for z in zs])
     if fin.size == 0:
@@ -301,7 +301,7 @@ def _scale(metric: str, kind: str, zs: list[np.ndarray]) -> _Scale:
     if metric in SIGNED:
         bad = SIGNED[metric]
         cmap = plt.get_cmap("RdBu_r" if bad > 0 else "RdBu").copy()
-        cmap.set_bad("lightgrey")
+        cmap = cmap.with_extremes(bad="lightgrey")
         vmax = float(np.max(np.abs(fin))) or 1.0
         nz = np.abs(fin[fin != 0])
         lt = float(np.percentile(nz, 5)) if nz.size else vmax
@@ -318,7 +318,7 @@ def _scale(metric: str, kind: str, zs: list[np.ndarray]) -> _Scale:
             else mcolors.Normalize(-vmax, vmax),
         )
     cmap = plt.get_cmap("viridis").copy()
-    cmap.set_bad("lightgrey")
+    cmap = cmap.with_extremes(bad="lightgrey")
     if hi == lo:
         hi = lo + 1.0
     if lo > 0 and hi / lo > 1e3:

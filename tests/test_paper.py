@@ -1,0 +1,81 @@
+"""`rtobjax paper` on a reduced grid: atlases, figures, REPORT.md whose numbers
+come from the atlases."""
+
+from __future__ import annotations
+
+import re
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+
+import rtobjax
+from rtobjax import paper
+from rtobjax.errors import InputError
+
+
+def test_paper_sweep_grid_resize():
+    full = paper.paper_sweep("paper_fig6_hard.toml")
+    small = paper.paper_sweep("paper_fig6_hard.toml", grid=9)
+    assert full.shape == (2, 3, 151, 151)
+    assert small.shape == (2, 3, 9, 9)
+    np.testing.assert_allclose(small.axes["g_d"][[0, -1]], [10.0, 1e4])
+    assert small.fixed == full.fixed
+
+
+@pytest.mark.parametrize("bad", [3, 0, 10**6, 2.5])
+def test_bad_grid(bad):
+    with pytest.raises(InputError, match="--grid"):
+        paper._grid(bad)
+
+
+def test_bad_grid_env(monkeypatch):
+    monkeypatch.setenv("RTOBJAX_PAPER_GRID", "many")
+    with pytest.raises(InputError, match="RTOBJAX_PAPER_GRID"):
+        paper._grid(None)
+    monkeypatch.setenv("RTOBJAX_PAPER_GRID", "11")
+    assert paper._grid(None) == 11
+
+
+def test_paper_job_reduced(tmp_path):
+    rep = paper.run_paper(tmp_path / "out", grid=9, progress=False, only=("fig4_soft",), pdf=True)
+    out = rep.parent
+    text = rep.read_text()
+    # every image the report shows exists, is a non-blank PNG, and has a PDF twin
+    imgs = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", text)
+    for want in (
+        "fig4_soft_paper.png",
+        "fig4_soft_truth.png",
+        "fig4_soft_maps.png",
+        "fig8a.png",
+        "fig8b.png",
+        "fig8c.png",
+        "fig9.png",
+        "summary_fractions.png",
+    ):
+        assert want in imgs
+    for name in imgs:
+        img = mpimg.imread(str(out / name))
+        assert img.shape[0] > 300 and img.std() > 0.01
+        assert (out / name).with_suffix(".pdf").stat().st_size > 1000
+    assert "reduced grid (9 per axis)" in text
+    # the numbers in the report are the atlas's
+    with rtobjax.open_atlas(out / "atlases" / "fig4_soft.h5") as a:
+        assert a.shape == (2, 3, 9, 9)
+        f1, st = a["f1"], a["stable"]
+        false = np.mean((f1 > 0) & ~st, axis=(2, 3))
+    for i, row in enumerate(f"| ({c}) |" for c in "abcdef"):
+        line = next(ln for ln in text.splitlines() if ln.startswith(row))
+        assert f"{100 * false.ravel()[i]:.1f} %" in line
+    # Figs. 8/9: each run's verdict from its poles in the report
+    assert "K_p = 3000: unstable although f1 > 0" in text
+    assert "Fig. 9" in text and "g_d = g_r = 300 (nominal): unstable" in text
+    # the guidelines hook appends its section when rtobjax.guidelines has its function
+    if paper.guidelines_section([out / "atlases" / "fig4_soft.h5"]) is not None:
+        assert "section (`rtobjax.guidelines.guidelines_markdown`) failed" not in text
+        assert text.index("## Figs. 8 and 9") < text.index("## Files")
+
+
+def test_paper_unknown_only(tmp_path):
+    with pytest.raises(InputError, match="unknown figure"):
+        paper.run_paper(tmp_path, grid=5, progress=False, only=("fig99",))
