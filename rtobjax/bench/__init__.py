@@ -16,6 +16,7 @@ import platform
 #: section name -> module (relative to this package)
 SECTIONS: dict[str, str] = {
     "core": ".core",
+    "sweep": ".sweep",
 }
 
 

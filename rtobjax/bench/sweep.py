@@ -1,0 +1,157 @@
+"""Sweep-engine benchmark: a 1e8-point atlas end to end, against the bare kernel.
+
+Measures, in one run on this machine:
+
+1. the bare metric-group kernel (``jax.vmap`` of the group's per-point
+   function over flat arrays, jitted, no engine) in points/s;
+2. the engine's kernel over real chunks (index -> values -> metrics -> host);
+3. ``rtobjax sweep sweeps/large_1e8.toml`` as a subprocess: wall time, peak
+   resident memory (``RUSAGE_CHILDREN``), file size, the atlas write pass'
+   throughput; and its points/s against (1);
+4. HDF5 filter choices on the same data: none, gzip 1 + shuffle, gzip 4 +
+   shuffle (size and write time).
+
+``--quick`` uses a 1e6-point version of the sweep.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import h5py
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..engine import layout_for, make_kernel
+from ..groups import get_group
+from ..params import Params
+from ..sweepspec import parse_sweep
+
+SWEEP = Path(__file__).resolve().parents[2] / "sweeps" / "large_1e8.toml"
+
+
+def _bare_kernel(group: str, n: int) -> float:
+    rng = np.random.default_rng(0)
+    p = Params.preset(
+        "hard",
+        J=10 ** rng.uniform(-4, -2, n),
+        K_p=10 ** rng.uniform(-1, 4, n),
+        g_d=10 ** rng.uniform(1, 4, n),
+        g_r=10 ** rng.uniform(1, 4, n),
+    )
+    p = Params(*(jnp.broadcast_to(jnp.asarray(v, dtype=float), (n,)) for v in p))
+    fn = get_group(group).fn
+    f = jax.jit(jax.vmap(lambda q: fn(q, {})))
+    jax.block_until_ready(f(p))
+    best = np.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        jax.block_until_ready(f(p))
+        best = min(best, time.perf_counter() - t)
+    return n / best
+
+
+def _engine_kernel(spec, n_chunks: int = 5) -> float:
+    lay = layout_for(spec)
+    k = make_kernel(spec, lay)
+    jax.block_until_ready(k(0))
+    t = time.perf_counter()
+    for c in range(min(n_chunks, lay.n_chunks)):
+        {m: np.asarray(v) for m, v in k(c).items()}
+    return min(n_chunks, lay.n_chunks) * lay.kernel_size / (time.perf_counter() - t)
+
+
+def _cli_sweep(sweep_path: Path, out: Path) -> dict:
+    t = time.perf_counter()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    subprocess.run(
+        [sys.executable, "-m", "rtobjax", "sweep", str(sweep_path), "-o", str(out), "--force", "--quiet"],
+        check=True,
+    )
+    wall = time.perf_counter() - t
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    with h5py.File(out) as f:
+        write_s = float(f.attrs["write_seconds"])
+        raw = sum(f[k].size * f[k].dtype.itemsize for k in f if k not in f.attrs["dims"])
+    return {
+        "wall": wall,
+        "peak_mb": max(peak, before) / 1024,
+        "size_mb": out.stat().st_size / 1e6,
+        "raw_mb": raw / 1e6,
+        "write_s": write_s,
+    }
+
+
+def _filters(path: Path) -> list[tuple[str, float, float]]:
+    rows = []
+    with h5py.File(path) as f:
+        data = {k: f[k][()] for k in f if k not in f.attrs["dims"]}
+        chunks = f["stable"].chunks
+    for label, kw in [
+        ("none", {}),
+        ("gzip 1 + shuffle (default)", {"compression": "gzip", "compression_opts": 1, "shuffle": True}),
+        ("gzip 4 + shuffle", {"compression": "gzip", "compression_opts": 4, "shuffle": True}),
+    ]:
+        with tempfile.TemporaryDirectory() as d:
+            p = Path(d) / "x.h5"
+            t = time.perf_counter()
+            with h5py.File(p, "w") as g:
+                for k, v in data.items():
+                    g.create_dataset(k, data=v, chunks=chunks, **kw)
+            rows.append((label, p.stat().st_size / 1e6, time.perf_counter() - t))
+    return rows
+
+
+def run(quick: bool = False) -> str:
+    text = SWEEP.read_text()
+    if quick:
+        text = text.replace("g_d = { geomspace = [10, 10000, 100] }", "g_d = { geomspace = [10, 10000, 10] }")
+        text = text.replace("g_r = { geomspace = [10, 10000, 100] }", "g_r = { geomspace = [10, 10000, 10] }")
+    spec = parse_sweep(text, source=str(SWEEP))
+    group = spec.groups[0]
+    bare = _bare_kernel(group, min(spec.chunk_size, 1 << 20))
+    eng = _engine_kernel(spec)
+    with tempfile.TemporaryDirectory(dir=os.environ.get("RTOBJAX_BENCH_DIR")) as d:
+        sp = Path(d) / "sweep.toml"
+        sp.write_text(text)
+        res = _cli_sweep(sp, Path(d) / "atlas.h5")
+        filt = _filters(Path(d) / "atlas.h5") if spec.size <= 2e7 else None
+        if filt is None:  # filters on a 1e7-point slice of the same sweep
+            small = text.replace(
+                "g_d = { geomspace = [10, 10000, 100] }", "g_d = { geomspace = [10, 10000, 10] }"
+            )
+            sp.write_text(small)
+            _cli_sweep(sp, Path(d) / "small.h5")
+            filt = _filters(Path(d) / "small.h5")
+    n = spec.size
+    pps = n / res["wall"]
+    lines = [
+        f"### Sweep engine ({'quick, ' if quick else ''}{n:.0e} points, group `{group}`, floats {spec.dtype})",
+        "",
+        "command: `rtobjax bench sweep" + (" --quick" if quick else "") + "`",
+        "",
+        "| measure | value |",
+        "|---|---|",
+        f"| bare `{group}` kernel (vmap, jit, flat arrays) | {bare / 1e6:.1f} M points/s |",
+        f"| engine kernel over chunks (values built, results on host) | {eng / 1e6:.1f} M points/s |",
+        f"| `rtobjax sweep` wall time (incl. start-up, compile, journal, HDF5) | {res['wall']:.1f} s |",
+        f"| `rtobjax sweep` points/s end to end | {pps / 1e6:.2f} M points/s ({bare / pps:.1f}x below bare) |",
+        f"| peak resident memory of `rtobjax sweep` | {res['peak_mb']:.0f} MB |",
+        f"| atlas size on disk (uncompressed {res['raw_mb']:.0f} MB) | {res['size_mb']:.0f} MB |",
+        f"| atlas write pass (journal -> gzip HDF5) | {res['write_s']:.1f} s, "
+        f"{res['raw_mb'] / res['write_s']:.0f} MB/s |",
+        "",
+        "HDF5 filters on the same data (size, write time):",
+        "",
+        "| filters | size | write time |",
+        "|---|---|---|",
+    ]
+    lines += [f"| {lab} | {mb:.1f} MB | {s:.2f} s |" for lab, mb, s in filt]
+    return "\n".join(lines) + "\n"
