@@ -124,9 +124,7 @@ def test_synthetic_rule_best_point_and_robust_region(synth):
     assert claims["equal_cutoffs"].verdict == G.SUPPORTED
     assert claims["equal_cutoffs"].evidence["unstable"] == 2 * len(GRID)
     assert claims["f1_sufficient"].verdict == G.CONTRADICTED
-    assert claims["f1_sufficient"].evidence["counterexamples"] == sum(
-        int((p[3] & ~p[0]).sum()) for p in planes
-    )
+    assert claims["f1_sufficient"].evidence["counterexamples"] == sum(int((p[3] & ~p[0]).sum()) for p in planes)
     assert claims["kp_shrinks"].verdict == G.NOT_TESTABLE
     assert claims["inertia_less_stable"].verdict == G.NOT_TESTABLE
     assert claims["soft_gd_below_gr"].verdict == G.SUPPORTED
@@ -211,8 +209,7 @@ def _independent(path):
             ev = np.linalg.eigvals(A)
             sa = ev.real.max(axis=1).reshape(gd.shape)
             f1 = (
-                (B + gd * j) * (B * gr + gr * (gd + gr) * j + K_env)
-                + gr * j * (B * B + B * gr * j - j * K_env) * kp
+                (B + gd * j) * (B * gr + gr * (gd + gr) * j + K_env) + gr * j * (B * B + B * gr * j - j * K_env) * kp
             ) / (B + gd * j + gr * j)
             out[(a, b)] = dict(J=j, K_p=kp, K_env=K_env, stable=sa < 0, sa=sa, paper=f1 > 0, g_d=g_d, g_r=g_r)
     return out
@@ -267,10 +264,7 @@ def test_claims_match_independent_eigenvalues(small_atlases):
         assert s.stable_fraction_paper == ref["paper"].mean()
     allsl = [s for d in ind for s in d.values()]
     kp_pairs = [
-        (d[(a, b)]["stable"].sum(), d[(a, b + 1)]["stable"].sum())
-        for d in ind
-        for a in range(2)
-        for b in range(2)
+        (d[(a, b)]["stable"].sum(), d[(a, b + 1)]["stable"].sum()) for d in ind for a in range(2) for b in range(2)
     ]
     j_pairs = [(d[(0, b)]["stable"].sum(), d[(1, b)]["stable"].sum()) for d in ind for b in range(3)]
     diag = [np.diag(s["stable"]) for s in allsl]  # both grids equal, so the diagonal is g_d = g_r
@@ -352,8 +346,9 @@ def test_bandwidth_and_cutoff_requirements(tmp_path):
     fixed = {"J": 0.00072, "K_t": 0.135, "B": 0.01, "B_n": 0.0, "K_p": K_P, "K_env": 10.0}
     path = write_atlas(tmp_path / "bw.h5", {"g_d": GRID, "g_r": GRID}, m, fixed)
     with rtobjax.open_atlas(path) as a:
-        (s,) = G.slice_guidelines(a, min_bandwidth=100.0, max_cutoff=500.0)
-    meets = st & (mk >= 2 * K_P) & (bw >= 100.0) & (gd <= 500.0) & (gr <= 500.0)
+        (s,) = G.slice_guidelines(a, min_bandwidth=100.0, max_cutoff=1000.0)
+    meets = st & (mk >= 2 * K_P) & (bw >= 100.0) & (gd <= 1000.0) & (gr <= 1000.0)
+    assert 0 < meets.sum() < (st & (mk >= 2 * K_P)).sum()
     i, j = np.unravel_index(np.argmin(np.where(meets, sa, np.inf)), sa.shape)
     assert (s.recommended["g_d"], s.recommended["g_r"]) == (GRID[i], GRID[j])
     assert s.recommended["bandwidth"] >= 100.0 and "force_bandwidth >= 100" in s.requirement
