@@ -30,6 +30,7 @@ import numpy as np
 from . import atlas as _atlas
 from .engine import _kinds, iter_chunks, layout_for
 from .errors import InputError
+from .layout import plan
 from .sweepspec import SweepSpec, load_sweep
 
 __all__ = ["run_sweep", "scratch_dir", "scratch_status"]
@@ -37,9 +38,13 @@ __all__ = ["run_sweep", "scratch_dir", "scratch_status"]
 _META_VERSION = 1
 
 
-def scratch_dir(out: str | Path) -> Path:
+def scratch_dir(out: str | Path, share: tuple[int, int] | None = None) -> Path:
+    """Journal folder of ``out``: ``ATLAS.h5.part``, or ``ATLAS.h5.p{i}of{n}.part``
+    for process ``i`` of ``n`` in a multi-process sweep."""
     out = Path(out)
-    return out.with_name(out.name + ".part")
+    if share is None or share[1] == 1:
+        return out.with_name(out.name + ".part")
+    return out.with_name(f"{out.name}.p{share[0]}of{share[1]}.part")
 
 
 def _check_out(out: Path):
@@ -62,6 +67,8 @@ class _Journal:
             "chunk_shape": list(layout.chunk_shape),
             "metrics": {k: np.dtype(v).str for k, v in dtypes.items()},
             "tag": tag,
+            "sweep_text": spec.text,
+            "sweep_source": spec.source,
         }
         if create:
             path.mkdir()
@@ -83,9 +90,7 @@ class _Journal:
             for key in ("sweep_sha256", "shape", "chunk_shape", "metrics", "tag"):
                 if old.get(key) != meta[key]:
                     what = "sweep file" if key == "sweep_sha256" else key
-                    raise InputError(
-                        f"{path}: --resume: journal is from a different {what}; rerun with --force"
-                    )
+                    raise InputError(f"{path}: --resume: journal is from a different {what}; rerun with --force")
             self.fds = {k: os.open(path / f"{k}.raw", os.O_RDWR) for k in dtypes}
             self.done_fd = os.open(path / "done.u8", os.O_RDWR)
 
@@ -110,15 +115,36 @@ class _Journal:
         os.close(self.done_fd)
 
 
-def scratch_status(out: str | Path) -> dict | None:
-    """``{"done": n, "total": n}`` of an interrupted sweep's journal, or None."""
-    p = scratch_dir(out)
+def journal_status(p: Path) -> dict | None:
+    """``{"done", "total", "share", "sweep_sha256"}`` of one journal folder
+    (``total``: chunks of its share), or None if it is not one."""
     try:
         meta = json.loads((p / "meta.json").read_text())
         done = np.frombuffer((p / "done.u8").read_bytes(), dtype=np.uint8)
-    except (OSError, ValueError):
+    except (OSError, ValueError, KeyError):
         return None
-    return {"done": int(done.sum()), "total": int(done.size), "sweep_sha256": meta["sweep_sha256"]}
+    i, n = _share_of(meta)
+    mine = np.arange(i, done.size, n)
+    return {
+        "done": int(done[mine].sum()),
+        "total": int(mine.size),
+        "share": (i, n),
+        "sweep_sha256": meta["sweep_sha256"],
+        "path": p,
+    }
+
+
+def _share_of(meta: dict) -> tuple[int, int]:
+    tag = meta.get("tag") or "0/1"
+    i, n = (int(x) for x in tag.split("/"))
+    return i, n
+
+
+def scratch_status(out: str | Path) -> list[dict]:
+    """Status of every journal of ``out`` (single-process and per-process parts)."""
+    out = Path(out)
+    found = [scratch_dir(out)] + sorted(out.parent.glob(f"{out.name}.p*of*.part"))
+    return [st for st in (journal_status(p) for p in found if p.is_dir()) if st is not None]
 
 
 def run_sweep(
@@ -131,20 +157,31 @@ def run_sweep(
     progress: Callable[[int, int], None] | None = None,
     chunks: list[int] | None = None,
     finalize: bool = True,
-    tag: str = "",
+    share: tuple[int, int] | None = None,
 ) -> Path:
     """Evaluate ``spec`` (a SweepSpec or a sweep-file path) and write the atlas
     ``out``. ``resume`` continues an interrupted run of the same sweep;
-    ``force`` overwrites an existing atlas or journal. ``chunks`` restricts the
-    run to a subset of chunk numbers (multi-process shares); with ``finalize``
-    False the journal is left for a later merge. Returns ``out``.
+    ``force`` overwrites an existing atlas or journal.
+
+    ``share = (i, n)``: this is process ``i`` of ``n`` of a multi-process sweep;
+    it evaluates chunks ``i, i + n, i + 2n, ...`` into its own journal
+    ``ATLAS.h5.p{i}of{n}.part`` and leaves it there (``finalize`` is ignored);
+    :func:`merge_parts` writes the atlas from all of them. ``chunks``
+    restricts a single-process run to some chunks; with ``finalize`` False the
+    journal is kept. Returns ``out``.
     """
     if not isinstance(spec, SweepSpec):
         spec = load_sweep(spec)
     out = Path(out)
     _check_out(out)
-    part = scratch_dir(out)
-    if out.exists() and not force and finalize:
+    multi = share is not None and share[1] > 1
+    if multi:
+        i, n = share
+        if not (0 <= i < n):
+            raise InputError(f"--process-id {i}: must be in [0, {n})")
+        finalize = False
+    part = scratch_dir(out, share)
+    if out.exists() and not force and (finalize or multi):
         raise InputError(f"--output {out}: already exists; use --force to overwrite")
     if part.exists() and not (resume or force):
         raise InputError(f"--output {out}: an interrupted sweep left {part}; use --resume or --force")
@@ -154,14 +191,18 @@ def run_sweep(
     create = not (resume and part.exists())
     if create and part.exists():
         shutil.rmtree(part)
+    tag = f"{share[0]}/{share[1]}" if multi else ""
     journal = _Journal(part, spec, layout, dtypes, create=create, tag=tag)
     try:
         done = journal.done_mask()
-        wanted = range(layout.n_chunks) if chunks is None else chunks
+        if multi:
+            wanted = range(share[0], layout.n_chunks, share[1])
+        else:
+            wanted = range(layout.n_chunks) if chunks is None else chunks
         todo = [c for c in wanted if not done[c]]
+        pts_done = sum(layout.chunk(c)[1] for c in wanted if done[c])
+        total = sum(layout.chunk(c)[1] for c in wanted)
         if progress:
-            pts_done = sum(layout.chunk(c)[1] for c in wanted if done[c])
-            total = sum(layout.chunk(c)[1] for c in wanted)
             progress(pts_done, total)
         for c, start, count, res in iter_chunks(spec, todo, layout, devices):
             journal.write(c, start, res)
@@ -177,6 +218,89 @@ def run_sweep(
     if finalize:
         shutil.rmtree(part)
     return out
+
+
+def merge_parts(parts: list[str | Path], out: str | Path, *, force: bool = False) -> Path:
+    """Write the atlas ``out`` from the journals of a multi-process sweep (the
+    data are copied into one HDF5 file, not linked as virtual datasets, so the
+    atlas stands alone). Refuses, writing nothing, when the parts come from
+    different sweeps or layouts, a process' part is missing, or a chunk is not
+    done; on success the parts are removed."""
+    out = Path(out)
+    _check_out(out)
+    if out.exists() and not force:
+        raise InputError(f"--output {out}: already exists; use --force to overwrite")
+    if not parts:
+        raise InputError("merge: no parts given")
+    metas = []
+    for p in parts:
+        p = Path(p)
+        try:
+            meta = json.loads((p / "meta.json").read_text())
+        except (OSError, ValueError):
+            raise InputError(f"{p}: not an rtobjax sweep part (no readable meta.json)") from None
+        metas.append((p, meta))
+    p0, m0 = metas[0]
+    for p, m in metas[1:]:
+        for key in ("sweep_sha256", "shape", "chunk_shape", "metrics"):
+            if m.get(key) != m0.get(key):
+                what = "sweep" if key == "sweep_sha256" else key
+                raise InputError(f"{p}: from a different {what} than {p0}; nothing merged")
+    shares = {}
+    for p, m in metas:
+        i, n = _share_of(m)
+        if n != _share_of(m0)[1]:
+            raise InputError(f"{p}: part of a {n}-process run, {p0} of a {_share_of(m0)[1]}-process run")
+        if i in shares:
+            raise InputError(f"{p}: process {i}'s part given twice (also {shares[i]})")
+        shares[i] = p
+    n = _share_of(m0)[1]
+    missing = sorted(set(range(n)) - set(shares))
+    if missing:
+        raise InputError(f"merge: part of process {missing[0]} of {n} is missing; nothing merged")
+    spec = parse_sweep_meta(m0)
+    layout = plan(spec.shape, spec.chunk_size, 1)
+    dtypes = spec.outputs()
+    journals = [_Journal(p, spec, layout, dtypes, create=False, tag=m["tag"]) for p, m in metas]
+    try:
+        covered = np.zeros(layout.n_chunks, bool)
+        for j in journals:
+            covered |= j.done_mask()
+        if not covered.all():
+            c = int(np.argmin(covered))
+            raise InputError(
+                f"merge: chunk {c} is not done (process {c % n}, {shares[c % n]}); resume it first; nothing merged"
+            )
+        write_atlas_from_journal(spec, layout, journals, _kinds(spec), out)
+    finally:
+        for j in journals:
+            j.close()
+    for p, _ in metas:
+        shutil.rmtree(p)
+    return out
+
+
+def parse_sweep_meta(meta: dict) -> SweepSpec:
+    from .sweepspec import parse_sweep
+
+    src = meta.get("sweep_source", "<journal>")
+    return parse_sweep(meta["sweep_text"], source=src, default_name=Path(src).stem)
+
+
+def wait_for_parts(out: str | Path, n: int, timeout: float, poll: float = 0.5) -> list[Path]:
+    """Block until the ``n`` part journals of ``out`` are all done (the
+    coordinator's end-of-sweep barrier, on the shared filesystem rather than
+    through a collective, so no CPU collectives backend is needed)."""
+    t0 = time.monotonic()
+    paths = [scratch_dir(out, (i, n)) for i in range(n)]
+    while True:
+        st = [journal_status(p) for p in paths]
+        if all(s is not None and s["done"] == s["total"] for s in st):
+            return paths
+        if time.monotonic() - t0 > timeout:
+            lag = [str(p) for p, s in zip(paths, st) if s is None or s["done"] < s["total"]]
+            raise InputError(f"--merge-timeout: parts still unfinished after {timeout:g} s: {', '.join(lag)}")
+        time.sleep(poll)
 
 
 def write_atlas_from_journal(spec, layout, journals, kinds, out: Path):

@@ -212,7 +212,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     assert not out.exists()  # nothing at the final name
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
     code, text, _ = run_cli("info", str(out))
-    assert code == 0 and f"{n_done}/{total} chunks done" in text
+    assert code == 0 and f"single process, {n_done}/{total} chunks done" in text
     # resuming without --resume is refused, with it completes
     assert run_cli("sweep", str(sweep), "-o", str(out), "--quiet")[0] == 2
     code, _, err = run_cli("sweep", str(sweep), "-o", str(out), "--quiet", "--resume")
