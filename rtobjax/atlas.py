@@ -104,6 +104,11 @@ def create(path: str, spec, layout, kinds: Mapping[str, str]) -> h5py.File:
     for k, v in fixed.items():
         a[k] = v
     a["chunk_shape"] = json.dumps(list(layout.chunk_shape))
+    a["compute_dtype"] = spec.compute_dtype
+    chk = getattr(spec, "float32_check", None)
+    if chk is not None:
+        a["float32_check_points"] = chk["points"]
+        a["float32_check_disagree"] = json.dumps(chk["disagree"])
     return f
 
 
@@ -137,9 +142,7 @@ class Atlas:
         if "rtobjax_atlas" not in a:
             raise InputError(f"{self.path}: not an rtobjax atlas (no 'rtobjax_atlas' attribute)")
         if int(a["rtobjax_atlas"]) > FORMAT_VERSION:
-            raise InputError(
-                f"{self.path}: atlas format {int(a['rtobjax_atlas'])} is newer than this rtobjax"
-            )
+            raise InputError(f"{self.path}: atlas format {int(a['rtobjax_atlas'])} is newer than this rtobjax")
         dims = json.loads(a["dims"])
         self.axes = {}
         for d in dims:
@@ -150,9 +153,7 @@ class Atlas:
         shape = tuple(len(v) for v in self.axes.values())
         for k in self.metrics:
             if self.file[k].shape != shape:
-                raise InputError(
-                    f"{self.path}: metric {k!r} has shape {self.file[k].shape}, axes say {shape}"
-                )
+                raise InputError(f"{self.path}: metric {k!r} has shape {self.file[k].shape}, axes say {shape}")
         self.fixed = json.loads(a["fixed_params"])
         self.units = json.loads(a["units"])
         self.groups = json.loads(a["metric_groups"])

@@ -28,7 +28,7 @@ from .layout import Layout, plan
 from .params import FIELDS, Params
 from .sweepspec import SweepSpec
 
-__all__ = ["make_kernel", "iter_chunks", "evaluate", "layout_for"]
+__all__ = ["make_kernel", "iter_chunks", "evaluate", "layout_for", "check_float32"]
 
 
 def layout_for(spec: SweepSpec, devices=None) -> Layout:
@@ -82,6 +82,7 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
     fixed_vals = jnp.asarray([fixed[n] for n in fixed_names], dtype=jnp.float64)
     dtypes = spec.outputs()
     point = _point_fn(spec)
+    cdtype = jnp.dtype(spec.compute_dtype)
     sharding = None
     if len(devices) > 1:
         mesh = jax.sharding.Mesh(np.array(devices), ("points",))
@@ -110,6 +111,7 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
             values[n] = jnp.broadcast_to(fixed_vals[i], (size,))
         if sharding is not None:
             values = {n: jax.lax.with_sharding_constraint(v, sharding) for n, v in values.items()}
+        values = {n: v.astype(cdtype) for n, v in values.items()}
         out = jax.vmap(point)(values)
         return {m: out[m].astype(dtypes[m]) for m in dtypes}
 
@@ -209,12 +211,39 @@ class Progress:
         frac = done / total if total else 1.0
         bar = "#" * int(30 * frac)
         eta_s = time.strftime("%H:%M:%S", time.gmtime(eta)) if np.isfinite(eta) else "--:--:--"
-        line = (
-            f"{self.label} [{bar:<30}] {100 * frac:5.1f}% {done:.3g}/{total:.3g} pts "
-            f"{rate:.3g} pts/s ETA {eta_s}"
-        )
+        line = f"{self.label} [{bar:<30}] {100 * frac:5.1f}% {done:.3g}/{total:.3g} pts {rate:.3g} pts/s ETA {eta_s}"
         if self.tty:
             self.stream.write("\r" + line + ("\n" if final else ""))
         else:
             self.stream.write(line + "\n")
         self.stream.flush()
+
+
+def check_float32(spec: SweepSpec, n: int = 8192, seed: int = 0) -> dict:
+    """Validate a float32 sweep against float64 on ``n`` points drawn
+    uniformly (seeded) from the sweep: returns ``{"points": n, "disagree":
+    {bool metric: count}, "fraction": worst fraction}``. The engine refuses a
+    float32 sweep whose worst fraction exceeds ``spec.float32_tolerance``.
+
+    float32 has ~7 digits: the Hurwitz determinants near the boundary, sums of
+    products spanning up to 1e20 in the paper's ranges, lose all of them, so
+    verdicts there flip; how often depends on how much of the sweep lies near
+    the boundary, hence a check per sweep rather than a global promise.
+    """
+    rng = np.random.default_rng(seed)
+    n = int(min(n, spec.size))
+    flat = rng.choice(spec.size, size=n, replace=False) if n < spec.size else np.arange(spec.size)
+    sub = np.unravel_index(flat, spec.shape)
+    values = {name: np.asarray(ax)[i] for (name, ax), i in zip(spec.axes.items(), sub)}
+    for k, v in spec.fixed.items():
+        if k in FIELDS or k in EXTRA_PARAMS:
+            values[k] = np.full(n, v)
+    point = _point_fn(spec)
+    f = jax.jit(jax.vmap(point))
+    o64 = f({k: jnp.asarray(v, dtype=jnp.float64) for k, v in values.items()})
+    o32 = f({k: jnp.asarray(v, dtype=jnp.float32) for k, v in values.items()})
+    kinds = _kinds(spec)
+    dis = {k: int(np.sum(np.asarray(o64[k]) != np.asarray(o32[k]))) for k in kinds if kinds[k] == "bool"}
+    # `marginal` is a float64 rounding band (1e-9): in float32 it means nothing
+    verdicts = [v for k, v in dis.items() if k != "marginal"]
+    return {"points": n, "disagree": dis, "fraction": max(verdicts, default=0) / max(n, 1)}

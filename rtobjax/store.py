@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from . import atlas as _atlas
-from .engine import _kinds, iter_chunks, layout_for
+from .engine import _kinds, check_float32, iter_chunks, layout_for
 from .errors import InputError
 from .layout import plan
 from .sweepspec import SweepSpec, load_sweep
@@ -185,6 +185,16 @@ def run_sweep(
         raise InputError(f"--output {out}: already exists; use --force to overwrite")
     if part.exists() and not (resume or force):
         raise InputError(f"--output {out}: an interrupted sweep left {part}; use --resume or --force")
+    if spec.compute_dtype == "float32":
+        chk = check_float32(spec)
+        if chk["fraction"] > spec.float32_tolerance:
+            bad = ", ".join(f"{k} {v}" for k, v in chk["disagree"].items() if v)
+            raise InputError(
+                f"{spec.source}: sweep.compute_dtype: float32 verdicts differ from float64 at "
+                f"{100 * chk['fraction']:.2f} % of {chk['points']} validation points ({bad}), above "
+                f"float32_tolerance = {spec.float32_tolerance:g}; use float64"
+            )
+        spec.float32_check = chk
     layout = layout_for(spec, devices)
     dtypes = spec.outputs()
     kinds = _kinds(spec)

@@ -7,6 +7,7 @@ description = "Fig. 4 of the paper"  # optional
 metrics = ["stability"]             # metric groups (rtobjax.groups), default ["stability"]
 chunk_size = 262144                 # points per kernel call (upper bound), default 2**18
 dtype = "float64"                   # storage dtype of float metrics: float64 | float32
+compute_dtype = "float64"           # arithmetic: float64 | float32 (GPUs; validated, see engine)
 
 [params]
 preset = "soft"                      # optional: fills K_env and B (Table II)
@@ -67,6 +68,10 @@ class SweepSpec:
     groups: list[str]
     chunk_size: int = DEFAULT_CHUNK
     dtype: str = "float64"
+    compute_dtype: str = "float64"
+    float32_tolerance: float = 1e-3
+    #: set by the engine for float32 sweeps: the float64 validation's result
+    float32_check: dict | None = None
     options: dict[str, dict] = field(default_factory=dict)
     preset: str | None = None
     description: str = ""
@@ -127,7 +132,7 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
     sw = doc.get("sweep", {})
     if not isinstance(sw, dict):
         err("sweep", "must be a table")
-    allowed = {"name", "description", "metrics", "chunk_size", "dtype"}
+    allowed = {"name", "description", "metrics", "chunk_size", "dtype", "compute_dtype", "float32_tolerance"}
     for key in sw:
         if key not in allowed:
             err(f"sweep.{key}", f"unknown field (expected one of {', '.join(sorted(allowed))})")
@@ -154,6 +159,12 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
     dtype = sw.get("dtype", "float64")
     if dtype not in _DTYPES:
         err("sweep.dtype", f"must be one of {', '.join(_DTYPES)}, got {dtype!r}")
+    compute_dtype = sw.get("compute_dtype", "float64")
+    if compute_dtype not in _DTYPES:
+        err("sweep.compute_dtype", f"must be one of {', '.join(_DTYPES)}, got {compute_dtype!r}")
+    tol = sw.get("float32_tolerance", 1e-3)
+    if not _num(tol) or not (0 <= tol <= 1):
+        err("sweep.float32_tolerance", f"must be a number in [0, 1], got {tol!r}")
 
     params = doc.get("params", {})
     if not isinstance(params, dict):
@@ -250,9 +261,7 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
             err(f"options.{g}", "must be a table")
         for k, v in user.items():
             if k not in grp.options:
-                err(
-                    f"options.{g}.{k}", f"unknown option (expected one of {', '.join(grp.options) or 'none'})"
-                )
+                err(f"options.{g}.{k}", f"unknown option (expected one of {', '.join(grp.options) or 'none'})")
             d = grp.options[k]
             if _num(d) and not _num(v):
                 err(f"options.{g}.{k}", f"must be a number, got {v!r}")
@@ -275,6 +284,8 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
         groups=list(metrics),
         chunk_size=chunk,
         dtype=dtype,
+        compute_dtype=compute_dtype,
+        float32_tolerance=float(tol),
         options=options,
         preset=preset,
         description=desc,
