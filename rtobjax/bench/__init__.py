@@ -17,6 +17,7 @@ import platform
 SECTIONS: dict[str, str] = {
     "core": ".core",
     "sweep": ".sweep",
+    "gpu": ".gpu",
 }
 
 
