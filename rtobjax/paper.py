@@ -135,9 +135,7 @@ def _panel_numbers(atlas):
                 "false": float(np.mean(c == 2)),
                 "nom_g": (float(s.xv[ix]), float(s.yv[iy])),
                 "nom_class": int(c[iy, ix]),
-                "nom_sa": float(s.spectral_abscissa[iy, ix])
-                if s.spectral_abscissa is not None
-                else float("nan"),
+                "nom_sa": float(s.spectral_abscissa[iy, ix]) if s.spectral_abscissa is not None else float("nan"),
             }
         )
     return rows
@@ -193,26 +191,34 @@ def _fig9_choices(atlas_fig4):
     return gd, gr
 
 
-def _td_figure(title, runs, size_px=(1500, 900), dpi=150):
+def _td_figure(title, runs, size_px=(1500, 1000), dpi=150):
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(size_px[0] / dpi, size_px[1] / dpi), dpi=dpi, layout="constrained")
     ax = fig.add_subplot()
     colors = ["#1b7837", "#2166ac", "#b2182b", "#762a83", "#e08214"]
     ax.axhline(1.0, color="0.5", lw=1, ls=":", label=r"command $\tau_{cmd}$ = 1 N m")
+    ylo, yhi = -0.6, 2.2
     for k, r in enumerate(runs):
         verdict = "stable" if r.stable else "UNSTABLE"
         paper = "" if r.stable == r.stable_paper else (" (paper's $f_1$: stable)" if r.stable_paper else "")
-        lab = f"{r.label}: {verdict}, max Re(p) = {r.sa:+.3g} 1/s{paper}"
-        ax.plot(
-            r.t * 1e3, r.y, color=colors[k % len(colors)], lw=1.6, label=lab, ls="-" if r.stable else "--"
-        )
-    ax.set_ylim(-0.6, 2.2)
+        y = np.asarray(r.y, dtype=np.float64).copy()
+        out = np.flatnonzero(~np.isfinite(y) | (y < ylo) | (y > yhi))
+        note = ""
+        c = colors[k % len(colors)]
+        if out.size:  # draw up to where it leaves the window, then mark it
+            k0 = int(out[0])
+            note = f"; leaves the plot at {r.t[k0] * 1e3:.0f} ms"
+            y[k0 + 1 :] = np.nan
+            ax.plot([r.t[k0] * 1e3], [np.clip(r.y[k0], ylo, yhi)], marker="X", ms=9, color=c, ls="none")
+        lab = f"{r.label}: {verdict}, max Re(p) = {r.sa:+.3g} 1/s{paper}{note}"
+        ax.plot(r.t * 1e3, y, color=c, lw=1.6, label=lab, ls="-" if r.stable else "--")
+    ax.set_ylim(ylo, yhi)
     ax.set_xlim(0, runs[0].t[-1] * 1e3)
     ax.set_xlabel("time [ms]")
     ax.set_ylabel(r"RTOB estimate $\hat\tau_{ext}$ [N m]")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="upper right", fontsize="small", framealpha=0.9)
+    fig.legend(loc="outside lower center", fontsize="small", frameon=False, ncols=1)
     ax.set_title(title)
     return fig
 
@@ -266,9 +272,7 @@ def run_paper(
     if only is not None:
         bad = [k for k in only if k not in {e[0] for e in ENVIRONMENTS}]
         if bad:
-            raise InputError(
-                f"only: unknown figure {bad[0]!r} (known: {', '.join(e[0] for e in ENVIRONMENTS)})"
-            )
+            raise InputError(f"only: unknown figure {bad[0]!r} (known: {', '.join(e[0] for e in ENVIRONMENTS)})")
         envs = [e for e in ENVIRONMENTS if e[0] in only or e[0] == "fig4_soft"]
     specs = [(key, env, fig, paper_sweep(fname, grid)) for key, env, fname, fig in envs]
     timings = {}
@@ -352,13 +356,30 @@ def _summary_figure(specs, numbers, size_px=(1800, 800), dpi=150):
         ax.bar(x, tr, color=COLORS["stable"], label="stable")
         ax.bar(x, fa, bottom=tr, color=COLORS["false_stable"], label=r"$f_1>0$ but unstable")
         ax.bar(x, un, bottom=tr + fa, color=COLORS["unstable"], label=r"unstable, $f_1 \leq 0$")
-        ax.set_xticks(x, [f"J={r['J']:g}\nP={r['K_p']:g}" for r in rows], fontsize="x-small")
+        ax.set_xticks(x, [f"{r['K_p']:g}" for r in rows], fontsize="small")
+        for jv in sorted({r["J"] for r in rows}):
+            xs = [k for k, r in enumerate(rows) if r["J"] == jv]
+            ax.text(
+                np.mean(xs),
+                -0.07,
+                f"J = {jv:g}",
+                transform=ax.get_xaxis_transform(),
+                ha="center",
+                va="top",
+                fontsize="small",
+            )
+            if xs[0] > 0:
+                ax.axvline(xs[0] - 0.5, color="k", lw=0.8)
         ax.set_title(f"{fig_name}: {env}")
         ax.set_ylim(0, 100)
     axs[0].set_ylabel(r"share of the $g_{DOB} \times g_{RTOB}$ plane [%]")
     h, lab = axs[0].get_legend_handles_labels()
     fig.legend(h, lab, loc="outside lower center", ncols=3, frameon=False)
-    fig.suptitle("Verdict shares per panel of Figs. 4-7 (log-log plane 10 .. 10$^4$ rad/s)")
+    kps = ", ".join(f"{v:g}" for v in dict.fromkeys(r["K_p"] for r in numbers[specs[0][0]]))
+    fig.suptitle(
+        "Verdict shares per panel of Figs. 4-7 (log-log plane 10 .. 10$^4$ rad/s); "
+        f"bars: $P$ = {kps} for each $J$ [kg m$^2$]"
+    )
     return fig
 
 
@@ -385,13 +406,11 @@ def _time_domain_all(fig4_path, out, pdf, progress):
     l9 = ["g_d = g_r = 300 (nominal)"]
     if gd9 is not None:
         p9.append({**b9, "g_d": gd9})
-        l9.append(f"g_d = {gd9:.3g}, g_r = 300")
+        l9.append(f"g_d = {gd9:.4g}, g_r = 300")
     if gr9 is not None:
         p9.append({**b9, "g_r": gr9})
-        l9.append(f"g_d = 300, g_r = {gr9:.3g}")
-    groups.append(
-        ("fig9", "Fig. 9: the high-inertia loop restabilised by changing g_d or g_r alone", None, p9, l9)
-    )
+        l9.append(f"g_d = 300, g_r = {gr9:.4g}")
+    groups.append(("fig9", "Fig. 9: the high-inertia loop restabilised by changing g_d or g_r alone", None, p9, l9))
     allp = [p for g in groups for p in g[3]]
     bar = _progress(progress, 1, "time domain")
     t, y, res = time_domain(allp)
@@ -535,8 +554,7 @@ def _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf) -> str:
             v = "stable" if r.stable else "unstable"
             extra = " although f1 > 0" if (not r.stable and r.stable_paper) else ""
             parts.append(
-                f"{r.label}: {v}{extra} (max Re(p) = {r.sa:+.3g} 1/s, "
-                f"final |tau_ext_hat| = {abs(r.y[-1]):.3g} N m)"
+                f"{r.label}: {v}{extra} (max Re(p) = {r.sa:+.3g} 1/s, final |tau_ext_hat| = {abs(r.y[-1]):.3g} N m)"
             )
         L.append("Fixed: " + _fmt_params(fixed) + ". " + "; ".join(parts) + ".\n")
     if gl_err:
