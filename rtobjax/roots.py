@@ -20,6 +20,13 @@ A real quartic is split into two real quadratic factors
    factors) the step is skipped and that double root keeps the closed form's
    ~sqrt(eps) accuracy, as it would with any solver.
 
+Performance note: XLA's CPU loop fusion recomputes shared intermediates in
+each output's fusion (the compiled ``analyze`` holds ~10 copies of the closed
+form's cosines where the traced program has 2). ``lax.optimization_barrier``
+is dropped by the CPU pipeline; a ``while_loop`` pass-through did cut the CPU
+time by ~18 % but, under ``vmap``, returned wrong roots for some points
+(XLA 0.10.2 CPU), so it is not used.
+
 Everything is real arithmetic (XLA's complex kernels on CPU are several times
 slower). ``tests/test_roots.py`` compares with ``np.roots`` over the
 coefficient ranges of the paper's sweeps and far beyond.

@@ -169,8 +169,7 @@ def _paper_eq4():
 
 def _paper_eq3():
     return (
-        (B + g_d * J) * (B * g_r + g_r * (g_d + g_r) * J + K_env)
-        + g_r * J * (B**2 + B * g_r * J - J * K_env) * K_p
+        (B + g_d * J) * (B * g_r + g_r * (g_d + g_r) * J + K_env) + g_r * J * (B**2 + B * g_r * J - J * K_env) * K_p
     ) / (B + g_d * J + g_r * J)
 
 
