@@ -20,6 +20,21 @@ of eps times the sum of the absolute values of its terms. A point is flagged
 far below any physically meaningful margin) of zero relative to that sum:
 there, the verdict may flip under rounding of the *inputs* and should not be
 trusted.
+
+Precision: :func:`analyze` and :func:`poles` compute in float64 only (inputs
+are cast to float64; importing rtobjax enables ``jax_enable_x64``); there is
+no dtype argument. :func:`analyze_point` is dtype-generic, and the sweep
+engine's ``compute_dtype = "float32"`` mode calls it with float32 fields and
+validates the result against float64 on a sample. Measured on 20 000 wide
+random points (mismatch included; ``/tmp`` script, not a test): in float32
+the Routh quantities agree (``stable``, ``stable_paper``, ``minimum_phase``:
+0 disagreements; ``f1``, ``routh_c1``: relative error ~1e-5 at the 99th
+percentile), but the pole-derived keys do not: ``spectral_abscissa``,
+``damping_ratio``, ``natural_frequency`` and ``max_stable_K_p`` have O(1)
+relative errors on ~1 % of the points (the quartic solver's Newton polish
+cannot recover float32's lost digits when the roots span decades). In
+float32, ``marginal`` (1e-9 relative) is below the arithmetic's resolution
+and does not flag points whose verdict float32 rounding decides.
 """
 
 from __future__ import annotations
