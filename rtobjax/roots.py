@@ -87,15 +87,32 @@ def cubic_real_roots(a, b, c, d, newton: int = 2):
     """Real roots of ``a k^3 + b k^2 + c k + d`` (real scalars) as three arrays;
     a root that does not exist or is not real is ``inf``.
 
-    ``a == 0`` falls back to the quadratic (and ``a == b == 0`` to the linear)
-    case. Closed form (A&S 3.8.2): three real roots from one ``arccos``, one
-    ``cos`` and one ``sqrt`` (``cos(t -+ 2 pi/3) = -cos(t)/2 +- sqrt(3)/2 sin(t)``
-    instead of three cosines), one real root from cancellation-free Cardano.
-    Each root is then polished by ``newton`` Newton steps on the *unnormalised*
-    cubic, which removes the cancellation of the ``- b/(3a)`` shift for roots
-    much smaller than the largest. Used by ``max_stable_K_p`` on the Hurwitz
-    determinant ``Delta3(K_p)``.
+    Robust to roots that span many decades (a leading coefficient ``a`` tiny
+    against the others: one root near ``-b/a``, far from the other two). The
+    closed form (A&S 3.8.2: cancellation-free Cardano for one real root, the
+    trigonometric form for three) is accurate only for the root of largest
+    modulus among the real ones; the others lose their digits to the ``-b/(3a)``
+    shift. So only that *dominant* root ``r`` is taken from it, polished by
+    ``newton`` Newton steps on the unnormalised cubic, and deflated: the other
+    two are the roots of ``k^2 + e k + f``, from the lower coefficients
+    (``f = -d/(a r)``, ``e = (f - c/a)/r``; stable when ``r`` is not the
+    smallest root, ``|r|^3 >= |d/a|``) or else from the upper ones
+    (``e = b/a + r``, ``f = c/a + r e``; the one-real-root case with a complex
+    pair larger than ``r``), solved cancellation-free and polished by ``newton``
+    Newton steps on the cubic. Where ``b/a`` etc. overflow, or ``r`` is not
+    finite, or ``a == 0``, the quadratic ``b k^2 + c k + d`` is used (its
+    roots are the cubic's finite ones in that limit; ``a == b == 0``: linear).
+    Used by ``max_stable_K_p`` on the Hurwitz determinant ``Delta3(K_p)``.
     """
+
+    def polish(z):
+        for _ in range(newton):
+            f = ((a * z + b) * z + c) * z + d
+            df = (3.0 * a * z + 2.0 * b) * z + c
+            step = _safe_div(f, df)
+            z = z - jnp.where(jnp.isfinite(step), step, 0.0)
+        return z
+
     cubic = a != 0
     a_ = jnp.where(cubic, a, 1.0)
     A, B, C = b / a_, c / a_, d / a_
@@ -109,29 +126,32 @@ def cubic_real_roots(a, b, c, d, newton: int = 2):
     m = jnp.sqrt(jnp.maximum(-P / 3.0, 0.0))
     ct = jnp.cos(jnp.arccos(jnp.clip(_safe_div(-Q / 2.0, m**3), -1.0, 1.0)) / 3.0)
     st = jnp.sqrt(jnp.maximum(1.0 - ct * ct, 0.0))
-    h = 0.8660254037844386 * st  # sqrt(3)/2 sin(t)
+    h = 0.8660254037844386 * st  # sqrt(3)/2 sin(t): cos(t -+ 2 pi/3) = -cos(t)/2 +- that
     sh = A / 3.0
-    r = [
-        jnp.where(three, 2.0 * m * ct, x1) - sh,
-        jnp.where(three, m * (-ct + 2.0 * h), jnp.inf),
-        jnp.where(three, m * (-ct - 2.0 * h), jnp.inf),
-    ]
-    r[1] = r[1] - sh
-    r[2] = r[2] - sh
-    out = []
-    for z in r:
-        for _ in range(newton):
-            f = ((a * z + b) * z + c) * z + d
-            df = (3.0 * a * z + 2.0 * b) * z + c
-            step = _safe_div(f, df)
-            z = z - jnp.where(jnp.isfinite(step), step, 0.0)
-        out.append(z)
-    # a == 0: b k^2 + c k + d
-    q = _quadratic_real_roots(b, c, d)
+    # three real roots 2m cos(t - 2 pi j/3) - sh; the dominant one has the
+    # largest |.|, i.e. the cosine term of the sign opposite to sh
+    t_hi = 2.0 * m * ct - sh
+    t_lo = m * (-ct - 2.0 * h) - sh
+    t_dom = jnp.where(jnp.abs(t_hi) >= jnp.abs(t_lo), t_hi, t_lo)
+    r = polish(jnp.where(three, t_dom, x1 - sh))
+    # deflation a (k - r)(k^2 + e k + f)
+    back = (r != 0) & (jnp.abs(r) >= jnp.cbrt(jnp.abs(C)))
+    r_ = jnp.where(r != 0, r, 1.0)
+    f_b = -C / r_
+    e_b = (f_b - B) / r_
+    e_f = A + r
+    f_f = B + r * e_f
+    e = jnp.where(back, e_b, e_f)
+    f = jnp.where(back, f_b, f_f)
+    q = _quadratic_real_roots(jnp.ones_like(e), e, f)
+    out = (r, polish(q[0]), polish(q[1]))
+    ok = cubic & jnp.isfinite(r) & jnp.isfinite(e) & jnp.isfinite(f)
+    # degenerate / overflowing cubic: b k^2 + c k + d
+    ql = _quadratic_real_roots(b, c, d)
     return (
-        jnp.where(cubic, out[0], q[0]),
-        jnp.where(cubic, out[1], q[1]),
-        jnp.where(cubic, out[2], jnp.inf),
+        jnp.where(ok, out[0], ql[0]),
+        jnp.where(ok, out[1], ql[1]),
+        jnp.where(ok, out[2], jnp.inf),
     )
 
 

@@ -150,6 +150,15 @@ def max_stable_K_p(p: Params):
     intervals, on each of which the full Routh verdict is evaluated once, at
     the midpoint. The answer is the right end of the last stable interval.
 
+    A tiny nominal/actual mismatch (``dJ = J - kappa J_n`` or ``dB`` ~ eps
+    relative) makes the leading coefficients of ``a3(K_p)`` and ``Delta3(K_p)``
+    tiny: breakpoints then lie at K_p ~ 1/dJ (1e13..1e23), decades from the
+    others. :func:`rtobjax.roots.cubic_real_roots` deflates the dominant root so
+    the moderate ones keep full accuracy, and each interval's verdict is
+    evaluated on the polynomial scaled by ``1/max(1, K_p)`` (no overflow far
+    out). The far breakpoints themselves inherit dJ's rounding (relative error
+    ~ eps/|relative mismatch|), inherent to forming dJ in floating point.
+
     The stable set in K_p need not be an interval: on wide random draws with
     mismatch, ~7 % of the points with ``inf`` are stable for small K_p,
     unstable in a middle band and stable again beyond it. ``inf`` then still
@@ -175,7 +184,12 @@ def max_stable_K_p(p: Params):
     last = jnp.full_like(b[0], -1.0)
     for lo_k, hi_k in zip(lo, hi, strict=True):
         mid = jnp.where(jnp.isfinite(hi_k), 0.5 * (lo_k + hi_k), 2.0 * lo_k + 1.0)
-        st = routh(CharPoly(*(pk + mid * qk for pk, qk in zip(P, Q, strict=True))))[2]
+        # the verdict is invariant under positive scaling of the polynomial:
+        # divide by max(1, mid) so that Delta3 (cubic in K_p) cannot overflow
+        # at a representative far out (breakpoints near -p_k/q_k with tiny q_k)
+        s = jnp.where(mid > 1.0, mid, 1.0)
+        t = mid / s
+        st = routh(CharPoly(*(pk / s + t * qk for pk, qk in zip(P, Q, strict=True))))[2]
         st = st & jnp.isfinite(mid)
         # intervals come in increasing order: a later stable one overrides
         last = jnp.where(st, hi_k, last)

@@ -135,3 +135,24 @@ def test_quartic_scale_invariant(scale):
     c = np.array([1.0, 10.0, 35.0, 50.0, 24.0]) * scale  # roots -1, -2, -3, -4
     got = np.asarray(quartic_roots(*(jnp.asarray(x) for x in c)))
     np.testing.assert_allclose(np.sort(got.real), [-4, -3, -2, -1], rtol=1e-14)
+
+
+def test_cubic_real_roots_wide_span_vs_numpy():
+    # one root up to 1e20 times the others (a tiny leading coefficient, as for
+    # Delta3(K_p) with a tiny inertia mismatch): the closed form alone lost the
+    # moderate roots there (max_stable_K_p regression)
+    rng = np.random.default_rng(13)
+    n = 3000
+    small = log_uniform(rng, 1e-3, 1e4, (n, 2)) * rng.choice([-1.0, 1.0], (n, 2))
+    big = log_uniform(rng, 1e5, 1e23, n) * rng.choice([-1.0, 1.0], n)
+    cplx = rng.random(n) < 0.33
+    r = np.column_stack([big, small]).astype(complex)
+    r[cplx, 1], r[cplx, 2] = small[cplx, 0] + 1j * small[cplx, 1], small[cplx, 0] - 1j * small[cplx, 1]
+    lead = log_uniform(rng, 1e-20, 1e2, n)
+    c = lead[:, None] * np.real(np.array([np.poly(x) for x in r]))
+    got = np.stack([np.asarray(x) for x in jax.vmap(cubic_real_roots)(*c.T)], 1)
+    for k in range(n):
+        want = np.sort(r[k][np.abs(r[k].imag) == 0].real)
+        g = np.sort(got[k][np.isfinite(got[k])])
+        assert g.shape == want.shape, k
+        np.testing.assert_allclose(g, want, rtol=1e-9)

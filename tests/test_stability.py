@@ -241,3 +241,176 @@ def test_sort_network_zero_one_principle():
     for bits in itertools.product([0.0, 1.0], repeat=6):
         out = [float(x) for x in _sort6([jnp.asarray(b) for b in bits])]
         assert out == sorted(bits)
+
+
+# ---- max_stable_K_p with a tiny nominal/actual mismatch (regression) ----------------
+#
+# A relative mismatch of 1e-16..1e-3 in J_n, K_tn or B_n makes dJ = J - kappa J_n
+# (or dB) tiny but nonzero: the leading coefficients of a3(K_p) and Delta3(K_p)
+# become tiny, with breakpoints at K_p ~ 1e13..1e23 far from the others. The
+# closed-form cubic lost the moderate roots of Delta3 there and max_stable_K_p
+# returned 0 at points stable up to K_p ~ 3300.
+
+_MISMATCH = (1e-16, 2.2e-16, 1e-14, 1e-12, 1e-9, 1e-6, 1e-3)
+
+
+def tiny_mismatch_points():
+    rows = []
+    for preset in ("soft", "medium", "hard", "hardest"):
+        base = Params.preset(preset)
+        for J in (0.00072, 0.0072):
+            for g in ((10.0, 10.0), (300.0, 30.0), (1000.0, 3000.0)):
+                for rel in _MISMATCH:
+                    for sign in (1.0, -1.0):
+                        d = 1.0 + sign * rel
+                        for field in ("J_n", "K_tn", "B_n"):
+                            kw = dict(J=J, J_n=J, K_tn=float(base.K_t), B_n=0.0, g_d=g[0], g_r=g[1], K_p=400.0)
+                            kw[field] = {"J_n": J, "K_tn": float(base.K_t), "B_n": float(base.B)}[field] * d
+                            rows.append(Params.preset(preset, **kw))
+    return Params(*(np.array([float(getattr(r, f)) for r in rows]) for f in Params._fields))
+
+
+def _eig_stable_at(p: Params, K):
+    return np.max(eig_state(p._replace(K_p=np.asarray(K, float))).real, axis=1) < 0
+
+
+def _exact_stable(p: Params, K: float) -> bool:
+    """Routh-Hurwitz in exact rational arithmetic (the float inputs are exact
+    rationals) on J det(sI - A) = D0(s) + N(s) of rtobjax.model's docstring,
+    written out here independently of char_poly_kp."""
+    from fractions import Fraction as F
+
+    J, J_n, K_t, K_tn, B, B_n, K_env, g_d, g_r = (F(float(getattr(p, f))) for f in Params._fields[:9])
+    K = F(float(K))
+    kap = K_t / K_tn
+    dJ, dB = J - kap * J_n, B - kap * B_n
+    w = K * J_n * g_r
+    a4 = J
+    a3 = B + J * g_r + kap * J_n * g_d + w * dJ
+    a2 = B * g_r + kap * J_n * g_d * g_r + K_env + w * (dB + g_d * dJ)
+    a1 = K_env * g_r + w * (g_d * dB + K_env)
+    a0 = w * g_d * K_env
+    H2 = a3 * a2 - a4 * a1
+    D3 = a1 * H2 - a3 * a3 * a0
+    return min(a3, a2, a1, a0, H2, D3) > 0
+
+
+def test_max_stable_K_p_tiny_mismatch_reported_cases():
+    # the reported reproduction: 3318.69 at J_n == J and at 1.01 J, and (was 0)
+    # the same to ~1e-6 at J_n = J (1 + 2e-16 .. 1e-6)
+    want = float(analyze(Params.preset("hard", K_p=400.0, g_d=10.0, g_r=10.0))["max_stable_K_p"])
+    assert want == pytest.approx(3318.694, rel=1e-6)
+    for jn in (0.0007200000000000002, 0.00072 * (1 + 1e-9), 0.00072 * (1 + 1e-6)):
+        r = analyze(Params.preset("hard", J=0.00072, J_n=jn, K_p=400.0, g_d=10.0, g_r=10.0))
+        assert bool(r["stable"])
+        assert float(r["max_stable_K_p"]) == pytest.approx(want, rel=1e-5), jn
+
+
+def test_max_stable_K_p_tiny_mismatch_vs_numpy_eigenvalues():
+    p = tiny_mismatch_points()
+    n = p.J.shape[0]
+    m = np.asarray(max_stable_K_p(p))
+    st = np.asarray(analyze(p)["stable"])
+    ev_st = _eig_stable_at(p, p.K_p)
+    assert np.array_equal(st, ev_st)
+    assert np.all(m[st] >= 400.0)
+    # just below / above a finite answer, by numpy eigenvalues of the state matrix
+    fin = np.isfinite(m) & (m > 0)
+    assert fin.sum() > n // 2
+    # (numpy's eigenvalues only where K_p is moderate: beyond ~1e10 the state
+    # matrix's entries span ~30 decades and LAPACK's verdict is noise; there,
+    # and everywhere, exact rational Routh-Hurwitz is the reference)
+    mod = fin & (m < 1e8)
+    assert mod.sum() > n // 4
+    q = Params(*(v[mod] for v in p))
+    assert np.all(_eig_stable_at(q, m[mod] * (1 - 1e-6)))
+    assert np.all(~_eig_stable_at(q, m[mod] * (1 + 1e-6)))
+    # A breakpoint from a tiny dJ = J - kappa J_n (or dB) sits at K_p ~ 1/dJ, and
+    # dJ formed in float64 carries a relative error ~eps/rel: the exact check
+    # applies where that is below the 1e-6 step (rel >= 1e-9) or K_p is moderate
+    rel = np.maximum.reduce(
+        [np.abs(p.J_n / p.J - 1), np.abs(p.K_tn / p.K_t - 1), np.where(p.B_n == 0, 0.0, np.abs(p.B_n / p.B - 1))]
+    )
+    chk = fin & ((rel >= 1e-9) | (m < 1e8))
+    assert (chk & (m > 1e10)).sum() >= 1  # a far breakpoint is among them
+    for i in np.flatnonzero(chk):
+        pi = Params(*(float(v[i]) for v in p))
+        assert _exact_stable(pi, m[i] * (1 - 1e-6)) and not _exact_stable(pi, m[i] * (1 + 1e-6)), i
+    # unresolved mismatch (rel < 1e-9, answer > 1e8): still stable far beyond
+    # every physical K_p, exactly as with nominal = actual
+    for i in np.flatnonzero(fin & ~chk):
+        assert m[i] > 1e8 and _exact_stable(Params(*(float(v[i]) for v in p)), 1e8), i
+    # dense scan with numpy: the last stable K_p on a log grid
+    K = np.geomspace(1e-2, 1e9, 600)  # 4.3 % steps
+    reps = Params(*(np.repeat(v, K.size) for v in p))
+    scan = _eig_stable_at(reps, np.tile(K, n)).reshape(n, K.size)
+    last = np.where(scan.any(1), K[::-1][np.argmax(scan[:, ::-1], 1)], 0.0)
+    inside = np.isfinite(m) & (m > 1e-2) & (m < 1e9) & ~scan[:, -1]
+    np.testing.assert_allclose(last[inside], m[inside], rtol=5e-2)
+    # stable at the grid's end: the supremum lies beyond it
+    assert np.all(m[scan[:, -1]] >= 1e9)
+    # nominal = actual: where the tiny-mismatch answer is moderate it is that of
+    # J_n = J (the stable set beyond ~1/dJ may differ: J_n < J can be stable
+    # again there, which makes the supremum inf)
+    exact = np.asarray(max_stable_K_p(p._replace(J_n=p.J)))
+    sel = (np.abs(p.J_n / p.J - 1) <= 1e-9) & (p.J_n != p.J) & (m < 1e8)
+    assert sel.sum() > 50
+    np.testing.assert_allclose(m[sel], exact[sel], rtol=1e-6)
+
+
+def _tiny_mismatch_wide(n, seed):
+    p = wide_points(n, seed)
+    rng = np.random.default_rng(seed + 1000)
+    rel = log_uniform(rng, 1e-16, 1e-3, n) * rng.choice([-1.0, 1.0], n)
+    which = rng.integers(0, 3, n)
+    return p._replace(
+        J_n=np.where(which == 0, p.J * (1 + rel), p.J),
+        K_tn=np.where(which == 1, p.K_t * (1 + rel), p.K_t),
+        B_n=np.where(which == 2, p.B * (1 + rel), np.where(rng.random(n) < 0.5, 0.0, p.B)),
+    )
+
+
+def test_max_stable_K_p_random_tiny_mismatch_just_below_and_above():
+    n = 4000
+    p = _tiny_mismatch_wide(n, seed=30)
+    m = np.asarray(max_stable_K_p(p))
+    fin = np.isfinite(m) & (m > 0)
+    assert fin.sum() > 500
+    mod = fin & (m < 1e8)  # numpy's eigenvalues are reliable there
+    q = Params(*(np.asarray(v)[mod] for v in p))
+    ok_b = _eig_stable_at(q, m[mod] * (1 - 1e-6))
+    ok_a = ~_eig_stable_at(q, m[mod] * (1 + 1e-6))
+    # as in test_max_stable_K_p_just_below_and_above: a few near-tangent points
+    assert ok_b.mean() > 0.995 and ok_a.mean() > 0.995, (ok_b.mean(), ok_a.mean())
+    # exact rational Routh-Hurwitz wherever the mismatch is resolved in float64
+    rel = np.maximum.reduce(
+        [np.abs(p.J_n / p.J - 1), np.abs(p.K_tn / p.K_t - 1), np.abs(p.B_n / p.B - 1) * (p.B_n != 0)]
+    )
+    chk = fin & ((rel >= 1e-9) | (m < 1e8))
+    ok = [
+        _exact_stable(pi, m[i] * (1 - 1e-6)) and not _exact_stable(pi, m[i] * (1 + 1e-6))
+        for i in np.flatnonzero(chk)
+        for pi in [Params(*(float(np.broadcast_to(v, (n,))[i]) for v in p))]
+    ]
+    assert np.mean(ok) > 0.999, np.mean(ok)
+
+
+def test_max_stable_K_p_at_least_K_p_where_stable_1e5():
+    # invariant: stable at the point's own K_p implies max_stable_K_p >= K_p
+    n = 100_000
+    half = n // 2
+    p1, p2 = wide_points(half, seed=31), _tiny_mismatch_wide(n - half, seed=32)
+    p = Params(
+        *(
+            np.concatenate(
+                [np.broadcast_to(np.asarray(a, float), (half,)), np.broadcast_to(np.asarray(b, float), (n - half,))]
+            )
+            for a, b in zip(p1, p2)
+        )
+    )
+    out = analyze(p)
+    st = np.asarray(out["stable"])
+    m = np.asarray(out["max_stable_K_p"])
+    assert st.mean() > 0.05
+    bad = st & ~(m >= p.K_p)
+    assert bad.sum() == 0, (np.flatnonzero(bad)[:10], m[bad][:5], p.K_p[bad][:5])
