@@ -71,6 +71,7 @@ __all__ = [
     "linear_scan",
     "linear_metrics_point",
     "metric_options",
+    "time_metrics",
 ]
 
 #: command shapes understood by :class:`Command`
@@ -163,6 +164,10 @@ def check_grid(t_end, n_steps) -> Grid:
     return Grid(float(t_end), int(n_steps))
 
 
+DEFAULT_COMMAND = Command()
+DEFAULT_GRID = Grid()
+
+
 class Trajectory(NamedTuple):
     """Trajectories of a batch: ``t`` is ``(n,)``; every other field is
     ``batch_shape + (n,)`` (see :data:`OUTPUTS` and the module docstring)."""
@@ -242,7 +247,7 @@ def linear_scan(p: Params, cmd: Command, grid: Grid, step_out, init_acc):
     return step_out(acc, jnp.asarray(grid.n_steps), t, x, outputs(x, command_signal(cmd, t)))
 
 
-def simulate_linear_point(p: Params, cmd: Command = Command(), grid: Grid = Grid()):
+def simulate_linear_point(p: Params, cmd: Command = DEFAULT_COMMAND, grid: Grid = DEFAULT_GRID):
     """Trajectories of one point (scalar fields): dict of ``(n_steps + 1,)`` arrays."""
     A, b, c, _ = state_space(p)
     Ad, g0, g1 = discretize_foh(A, b, grid.dt)
@@ -341,7 +346,7 @@ def metric_options(cmd: Command, n_steps: int, **kw):
     return MetricOptions(yfinal=cmd.final, scale=scale if scale > 0 else 1.0, n_steps=n_steps, **kw)
 
 
-def linear_metrics_point(p: Params, cmd: Command = Command(), grid: Grid = Grid(), mopts=None) -> dict:
+def linear_metrics_point(p: Params, cmd: Command = DEFAULT_COMMAND, grid: Grid = DEFAULT_GRID, mopts=None) -> dict:
     """Step metrics (:mod:`rtobjax.step_metrics`) of one point of the
     continuous linear loop, accumulated inside the scan (no trajectory kept)."""
     from . import step_metrics as sm
@@ -353,3 +358,83 @@ def linear_metrics_point(p: Params, cmd: Command = Command(), grid: Grid = Grid(
 
     acc = linear_scan(p, cmd, grid, step_out, sm.init())
     return sm.finalize(acc, o, grid.dt)
+
+
+def _metrics_point_fn(cmd, grid, T_s, method, nl, mkw):
+    """Per-point metrics function for the static settings (one of the three
+    models). ``T_s``: ``None`` (continuous) or a concrete sample period."""
+    if T_s is not None:
+        from .digital import digital_metrics_point
+
+        i_max = None if nl is None else nl.i_max
+        return lambda q: digital_metrics_point(q, cmd, grid, method, i_max, metric_options(cmd, grid.n_steps, **mkw))
+    if nl is not None and nl.active:
+        from .nonlinear import nonlinear_metrics_point
+
+        return lambda q: nonlinear_metrics_point(q, cmd, grid, nl, metric_options(cmd, grid.n_steps, **mkw))
+    return lambda q: linear_metrics_point(q, cmd, grid, metric_options(cmd, grid.n_steps, **mkw))
+
+
+_COMPILED: dict = {}
+
+
+def _blocked(key, point_fn, ndev):
+    """``(ndev, n_blocks, block)`` points -> metrics: ``pmap`` over devices (CPU
+    cores when XLA runs several host devices), ``lax.map`` over blocks (cache-
+    sized), ``vmap`` inside a block."""
+    if key not in _COMPILED:
+        inner = lambda a: jax.lax.map(jax.vmap(point_fn), a)  # noqa: E731
+        _COMPILED[key] = (
+            jax.pmap(inner)
+            if ndev > 1
+            else jax.jit(
+                lambda a: jax.tree_util.tree_map(lambda v: v[None], inner(jax.tree_util.tree_map(lambda v: v[0], a)))
+            )
+        )
+    return _COMPILED[key]
+
+
+def time_metrics(
+    params: Params,
+    command: Command | None = None,
+    *,
+    t_end: float = 1.0,
+    n_steps: int = 2000,
+    T_s=None,
+    method: str = "tustin",
+    nonlinear=None,
+    block: int = 4096,
+    **metric_kw,
+) -> dict:
+    """Step metrics (:mod:`rtobjax.step_metrics`) of every point of ``params``
+    without keeping trajectories: memory ``O(points)``.
+
+    Points are processed in blocks of ``block`` (4096 keeps the scan's working
+    set in cache), ``lax.map``-ped on one device. ``T_s`` (concrete, scalar) selects the digital loop. Returns
+    ``{metric: array of params.shape}``.
+    """
+    cmd = command if command is not None else DEFAULT_COMMAND
+    if T_s is not None:
+        from .digital import check_method, check_T_s
+
+        grid = check_T_s(T_s, t_end)
+        check_method(method)
+        if nonlinear is not None and not nonlinear.only_saturation:
+            raise InputError("T_s: the digital controller supports only the nonlinear option i_max")
+    else:
+        grid = check_grid(t_end, n_steps)
+    flat, shape = broadcast_params(params)
+    n = flat.J.shape[0]
+    # one device: pmap over several forced host devices deadlocked on this
+    # JAX (0.10.2, CPU) in our runs, so every block runs on one core
+    ndev = 1
+    blk = min(block, -(-n // ndev))
+    nb = -(-n // (ndev * blk))
+    total = ndev * nb * blk
+    idx = np.minimum(np.arange(total), n - 1)  # pad by repeating the last point
+    arrs = Params(*(np.asarray(v)[idx].reshape(ndev, nb, blk) for v in flat))
+    mkw = tuple(sorted(metric_kw.items()))
+    key = (cmd, grid, T_s, method, nonlinear, mkw, ndev)
+    fn = _blocked(key, _metrics_point_fn(cmd, grid, T_s, method, nonlinear, dict(mkw)), ndev)
+    out = fn(arrs)
+    return {k: np.asarray(v).reshape(-1)[:n].reshape(shape) for k, v in out.items()}
