@@ -23,6 +23,7 @@ def _register():
         cli_bench,
         cli_guidelines,
         cli_plot,  # noqa: F401  (rtobjax plot, rtobjax paper)
+        cli_simulate,
         cli_sweep,
     )
 
