@@ -32,6 +32,25 @@ def machine() -> str:
     )
 
 
+def random_points(n: int, dtype="float64", seed: int = 0):
+    """``n`` hard-environment points, J, K_p, g_d, g_r log-uniform over the
+    paper's sweep ranges, every field a flat ``(n,)`` array of ``dtype``."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from ..params import Params
+
+    rng = np.random.default_rng(seed)
+    p = Params.preset(
+        "hard",
+        J=10 ** rng.uniform(-4, -2, n),
+        K_p=10 ** rng.uniform(-1, 4, n),
+        g_d=10 ** rng.uniform(1, 4, n),
+        g_r=10 ** rng.uniform(1, 4, n),
+    )
+    return Params(*(jnp.broadcast_to(jnp.asarray(v, dtype=dtype), (n,)) for v in p))
+
+
 def run(section: str, quick: bool = False) -> str:
     mod = importlib.import_module(SECTIONS[section], __name__)
     return mod.run(quick=quick)

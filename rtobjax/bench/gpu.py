@@ -15,9 +15,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..engine import check_float32, layout_for, make_kernel
-from ..params import Params
 from ..stability import analyze_point
 from ..sweepspec import parse_sweep
+from . import random_points
 
 SWEEP = Path(__file__).resolve().parents[2] / "sweeps" / "large_1e8.toml"
 
@@ -36,16 +36,9 @@ def run(quick: bool = False) -> str:
     dev = jax.devices()[0]
     n = 1 << (18 if quick else 22)
     rng = np.random.default_rng(0)
-    p = Params.preset(
-        "hard",
-        J=10 ** rng.uniform(-4, -2, n),
-        K_p=10 ** rng.uniform(-1, 4, n),
-        g_d=10 ** rng.uniform(1, 4, n),
-        g_r=10 ** rng.uniform(1, 4, n),
-    )
     rows = []
     for dt in (jnp.float64, jnp.float32):
-        q = Params(*(jnp.broadcast_to(jnp.asarray(v, dtype=dt), (n,)) for v in p))
+        q = random_points(n, dtype=dt)
         rows.append(
             (f"analyze ({jnp.dtype(dt).name}) on {dev.platform}", _rate(jax.jit(jax.vmap(analyze_point)), q, n))
         )

@@ -26,27 +26,18 @@ from pathlib import Path
 
 import h5py
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ..engine import layout_for, make_kernel
 from ..groups import get_group
-from ..params import Params
 from ..sweepspec import parse_sweep
+from . import random_points
 
 SWEEP = Path(__file__).resolve().parents[2] / "sweeps" / "large_1e8.toml"
 
 
 def _bare_kernel(group: str, n: int) -> float:
-    rng = np.random.default_rng(0)
-    p = Params.preset(
-        "hard",
-        J=10 ** rng.uniform(-4, -2, n),
-        K_p=10 ** rng.uniform(-1, 4, n),
-        g_d=10 ** rng.uniform(1, 4, n),
-        g_r=10 ** rng.uniform(1, 4, n),
-    )
-    p = Params(*(jnp.broadcast_to(jnp.asarray(v, dtype=float), (n,)) for v in p))
+    p = random_points(n)
     fn = get_group(group).fn
     f = jax.jit(jax.vmap(lambda q: fn(q, {})))
     jax.block_until_ready(f(p))
@@ -124,9 +115,7 @@ def run(quick: bool = False) -> str:
         res = _cli_sweep(sp, Path(d) / "atlas.h5")
         filt = _filters(Path(d) / "atlas.h5") if spec.size <= 2e7 else None
         if filt is None:  # filters on a 1e7-point slice of the same sweep
-            small = text.replace(
-                "g_d = { geomspace = [10, 10000, 100] }", "g_d = { geomspace = [10, 10000, 10] }"
-            )
+            small = text.replace("g_d = { geomspace = [10, 10000, 100] }", "g_d = { geomspace = [10, 10000, 10] }")
             sp.write_text(small)
             _cli_sweep(sp, Path(d) / "small.h5")
             filt = _filters(Path(d) / "small.h5")
