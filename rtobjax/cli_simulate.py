@@ -212,6 +212,6 @@ def simulate(sweep, preset, sets, shape, amplitude, t0, duration, frequency, off
         _write(out, traj, params, n)
         click.echo(f"wrote {out} ({n} point(s) x {len(traj.t)} samples)")
     if plot:
-        kind = "digital, T_s=%g s" % T_s if T_s else ("nonlinear" if nl else "continuous")
+        kind = f"digital, T_s={T_s:g} s" if T_s else ("nonlinear" if nl else "continuous")
         plot_trajectories(plot, traj, vals, n, title=f"Force response ({kind})")
         click.echo(f"wrote {plot}")

@@ -21,7 +21,19 @@ def _run(args, capsys):
 
 def test_h5_csv_and_plot(tmp_path):
     h5, csv, png = tmp_path / "a.h5", tmp_path / "a.csv", tmp_path / "a.png"
-    args = ["simulate", "--preset", "hard", "--set", "J=0.0072", "--set", "K_p=0.1,400", "--t-end", "0.5", "--n-steps", "500"]
+    args = [
+        "simulate",
+        "--preset",
+        "hard",
+        "--set",
+        "J=0.0072",
+        "--set",
+        "K_p=0.1,400",
+        "--t-end",
+        "0.5",
+        "--n-steps",
+        "500",
+    ]
     main([*args, "--out", str(h5), "--plot", str(png)])
     main([*args, "--out", str(csv), "--decimate", "5"])
     ref = simulate(r.Params.preset("hard", J=0.0072, K_p=np.array([0.1, 400.0])), t_end=0.5, n_steps=500)
@@ -36,10 +48,40 @@ def test_h5_csv_and_plot(tmp_path):
 
 def test_digital_and_nonlinear(tmp_path):
     out = tmp_path / "d.h5"
-    main(["simulate", "--preset", "medium", "--set", "K_p=400", "--T-s", "1e-4", "--i-max", "5", "--t-end", "0.1", "--out", str(out)])
+    main(
+        [
+            "simulate",
+            "--preset",
+            "medium",
+            "--set",
+            "K_p=400",
+            "--T-s",
+            "1e-4",
+            "--i-max",
+            "5",
+            "--t-end",
+            "0.1",
+            "--out",
+            str(out),
+        ]
+    )
     with h5py.File(out) as f:
         assert f["t"].shape == (1001,) and np.max(np.abs(f["i"][:])) <= 5.0
-    main(["simulate", "--preset", "medium", "--theta-c", "0.002", "--t-end", "0.1", "--n-steps", "200", "--out", str(out)])
+    main(
+        [
+            "simulate",
+            "--preset",
+            "medium",
+            "--theta-c",
+            "0.002",
+            "--t-end",
+            "0.1",
+            "--n-steps",
+            "200",
+            "--out",
+            str(out),
+        ]
+    )
 
 
 @pytest.mark.parametrize(

@@ -95,7 +95,9 @@ def test_digital_group():
     assert np.isnan(out["spectral_radius"][1]) and out["spectral_radius"][2] > 1
     assert set(g.outputs) == {"spectral_radius", "digital_stable", "digital_abscissa", "digital_marginal"}
     tg = get_group("time_digital")
-    m = jax.vmap(lambda q, T: tg.fn(q, {"T_s": T, **dict(tg.options, n_steps=2000)}))(flat, np.array([1e-3, 1e-4, 2e-1]))
+    m = jax.vmap(lambda q, T: tg.fn(q, {"T_s": T, **dict(tg.options, n_steps=2000)}))(
+        flat, np.array([1e-3, 1e-4, 2e-1])
+    )
     assert np.isfinite(m["iae"][0]) and np.isnan(m["iae"][1]) and np.isnan(m["iae"][2])  # horizon does not fit
 
 

@@ -93,7 +93,9 @@ def test_fig8c_stiffer_environment_destabilises():
 
 def test_fig9_separate_cutoffs_restabilise():
     base = r.Params.preset("soft", J=0.0072, K_p=400.0)
-    ps = r.Params.preset("soft", J=0.0072, K_p=400.0, g_d=np.array([300.0, 100.0, 300.0]), g_r=np.array([300.0, 300.0, 1000.0]))
+    ps = r.Params.preset(
+        "soft", J=0.0072, K_p=400.0, g_d=np.array([300.0, 100.0, 300.0]), g_r=np.array([300.0, 300.0, 1000.0])
+    )
     assert not bool(r.analyze(base)["stable"])
     m = _check(ps, t_end=4.0, n=4000)
     assert list(m["diverged"]) == [True, False, False]

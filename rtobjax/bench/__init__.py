@@ -18,6 +18,7 @@ SECTIONS: dict[str, str] = {
     "core": ".core",
     "sweep": ".sweep",
     "gpu": ".gpu",
+    "sim": ".sim",
 }
 
 
