@@ -428,7 +428,8 @@ def time_metrics(
     # one device: pmap over several forced host devices deadlocked on this
     # JAX (0.10.2, CPU) in our runs, so every block runs on one core
     ndev = 1
-    blk = min(block, -(-n // ndev))
+    # block: a power of two (>= 64) so that few distinct shapes get compiled
+    blk = min(block, max(64, 1 << (max(1, -(-n // ndev)) - 1).bit_length()))
     nb = -(-n // (ndev * blk))
     total = ndev * nb * blk
     idx = np.minimum(np.arange(total), n - 1)  # pad by repeating the last point

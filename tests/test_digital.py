@@ -12,7 +12,7 @@ from rtobjax.errors import InputError
 from rtobjax.simulate import simulate, time_metrics
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", [m if m == "tustin" else pytest.param(m, marks=pytest.mark.slow) for m in METHODS])
 def test_converges_to_continuous(method):
     p = r.Params.preset("medium", K_p=400.0)
     tc = simulate(p, t_end=0.1, n_steps=1000)

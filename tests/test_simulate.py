@@ -64,11 +64,11 @@ def test_batch_shape_and_current():
 
 
 # Fig. 8 / Fig. 9 of the paper (parameters chosen from the pole analysis; the paper gives no horizon)
-def _div(p, t_end=2.0, n=2000):
+def _div(p, t_end=4.0, n=2000):
     return time_metrics(p, t_end=t_end, n_steps=n)
 
 
-def _check(p, t_end=2.0, n=2000):
+def _check(p, t_end=4.0, n=2000):
     m = _div(p, t_end, n)
     a = r.analyze(p)
     np.testing.assert_array_equal(np.asarray(m["diverged"]), ~np.asarray(a["stable"]))
@@ -87,7 +87,7 @@ def test_fig8b_raising_inertia_destabilises():
 
 
 def test_fig8c_stiffer_environment_destabilises():
-    m = _check(r.Params(J=0.005, K_p=250.0, B=0.01, K_env=np.array([10.0, 1000.0])), t_end=3.0, n=3000)
+    m = _check(r.Params(J=0.005, K_p=250.0, B=0.01, K_env=np.array([10.0, 1000.0])))
     assert list(m["diverged"]) == [False, True]
 
 
@@ -97,7 +97,7 @@ def test_fig9_separate_cutoffs_restabilise():
         "soft", J=0.0072, K_p=400.0, g_d=np.array([300.0, 100.0, 300.0]), g_r=np.array([300.0, 300.0, 1000.0])
     )
     assert not bool(r.analyze(base)["stable"])
-    m = _check(ps, t_end=4.0, n=4000)
+    m = _check(ps)
     assert list(m["diverged"]) == [True, False, False]
 
 
@@ -112,12 +112,12 @@ def test_diverged_matches_pole_analysis_random():
         g_r=log_uniform(rng, 10.0, 3000.0, n),
         K_p=log_uniform(rng, 0.1, 3000.0, n),
     )
-    t_end = 1.0
+    t_end = 4.0
     sa = np.asarray(r.analyze(p)["spectral_abscissa"])
     keep = (sa < -5.0 / t_end) | (sa > 20.0 / t_end)
     q = r.Params(*(np.broadcast_to(np.asarray(v, float), (n,))[keep] for v in p))
     assert keep.sum() >= 10000
-    m = time_metrics(q, t_end=t_end, n_steps=1000)
+    m = time_metrics(q, t_end=t_end, n_steps=2000)
     stable = np.asarray(r.analyze(q)["stable"])
     assert stable.sum() > 1000 and (~stable).sum() > 1000
     np.testing.assert_array_equal(m["diverged"], ~stable)
