@@ -7,13 +7,15 @@ with ``os.pwrite`` at the chunk's offset, then one byte per chunk in
 chunk whose done-byte is set fully written, since the kernel's page cache
 outlives the process; ``--resume`` recomputes only the others. ``meta.json``
 records the sweep's sha256 and layout so a resume with another sweep file is
-refused. When all chunks are done the atlas is written to a hidden temporary
-file in the same folder and renamed into place (atomic on POSIX), then the
-scratch folder is removed: a file at the final name is always complete.
+refused. A fresh run also streams each chunk into a temporary HDF5 file inside
+the journal folder (its compression overlaps the next chunk's computation); a
+resumed run discards that file and rebuilds the atlas from the journal. The
+finished atlas is renamed into place (atomic on POSIX) and the journal folder
+removed: a file at the final name is always complete.
 
-Raw journals rather than writing the HDF5 file directly: HDF5 is not
-crash-consistent (a kill during a metadata flush can leave the whole file
-unreadable), and the journal costs one sequential pass over uncompressed data.
+Raw journals beside the HDF5 file: HDF5 is not crash-consistent (a kill during
+a metadata flush can leave the whole file unreadable), and the journal costs
+one uncompressed pwrite per chunk.
 """
 
 from __future__ import annotations
@@ -203,6 +205,12 @@ def run_sweep(
         shutil.rmtree(part)
     tag = f"{share[0]}/{share[1]}" if multi else ""
     journal = _Journal(part, spec, layout, dtypes, create=create, tag=tag)
+    # A fresh single-process run streams the atlas into a temporary HDF5 file
+    # as chunks arrive: compression overlaps the next chunk's (asynchronous)
+    # computation. The journal stays the crash-safe record; a resumed run
+    # rebuilds the atlas from it instead.
+    stream = None
+    tmp = part / "atlas.h5.tmp"  # inside the journal: a killed run leaves no litter beside the output
     try:
         done = journal.done_mask()
         if multi:
@@ -210,21 +218,41 @@ def run_sweep(
         else:
             wanted = range(layout.n_chunks) if chunks is None else chunks
         todo = [c for c in wanted if not done[c]]
+        tmp.unlink(missing_ok=True)  # a killed run's half-written stream is void
+        if finalize and create and chunks is None:
+            stream = _atlas.create(str(tmp), spec, layout, kinds)
+            t_write = 0.0
         pts_done = sum(layout.chunk(c)[1] for c in wanted if done[c])
         total = sum(layout.chunk(c)[1] for c in wanted)
         if progress:
             progress(pts_done, total)
         for c, start, count, res in iter_chunks(spec, todo, layout, devices):
             journal.write(c, start, res)
+            if stream is not None:
+                t0 = time.perf_counter()
+                sl = layout.chunk(c)[2]
+                shape = tuple(x.stop - x.start for x in sl)
+                for k, v in res.items():
+                    stream[k][sl] = v.reshape(shape)
+                t_write += time.perf_counter() - t0
             if progress:
                 pts_done += count
                 progress(pts_done, total)
         if finalize:
             if not journal.done_mask().all():
                 raise InputError(f"{part}: not every chunk is done; run the remaining shares first")
-            write_atlas_from_journal(spec, layout, journal, kinds, out)
+            if stream is not None:
+                stream.attrs["write_seconds"] = t_write
+                stream.close()
+                stream = None
+                os.replace(tmp, out)
+            else:
+                write_atlas_from_journal(spec, layout, journal, kinds, out)
     finally:
         journal.close()
+        if stream is not None:
+            stream.close()
+        tmp.unlink(missing_ok=True)
     if finalize:
         shutil.rmtree(part)
     return out

@@ -119,6 +119,17 @@ def run(quick: bool = False) -> str:
             sp.write_text(small)
             _cli_sweep(sp, Path(d) / "small.h5")
             filt = _filters(Path(d) / "small.h5")
+    # the full analyze report: a 1e7-point slice of the same sweep (1e6 with --quick)
+    st_text = text.replace('metrics = ["routh"]', 'metrics = ["stability"]').replace('dtype = "float32"\n', "")
+    st_text = st_text.replace("chunk_size = 1000000\n", "")  # the default 2**18: analyze's temporaries are large
+    st_text = st_text.replace("g_d = { geomspace = [10, 10000, 100] }", "g_d = { geomspace = [10, 10000, 10] }")
+    st_spec = parse_sweep(st_text, source=str(SWEEP))
+    st_bare = _bare_kernel("stability", min(st_spec.chunk_size, 1 << 20))
+    with tempfile.TemporaryDirectory(dir=os.environ.get("RTOBJAX_BENCH_DIR")) as d:
+        sp = Path(d) / "stability.toml"
+        sp.write_text(st_text)
+        st_res = _cli_sweep(sp, Path(d) / "atlas.h5")
+    st_pps = st_spec.size / st_res["wall"]
     n = spec.size
     pps = n / res["wall"]
     lines = [
@@ -136,6 +147,16 @@ def run(quick: bool = False) -> str:
         f"| atlas size on disk (uncompressed {res['raw_mb']:.0f} MB) | {res['size_mb']:.0f} MB |",
         f"| atlas write pass (journal -> gzip HDF5) | {res['write_s']:.1f} s, "
         f"{res['raw_mb'] / res['write_s']:.0f} MB/s |",
+        "",
+        f"The full `stability` group (`rtobjax.analyze`), {st_spec.size:.0e} points of the same axes, floats float64:",
+        "",
+        "| measure | value |",
+        "|---|---|",
+        f"| bare `stability` kernel (vmap(analyze_point), jit, flat arrays) | {st_bare / 1e6:.2f} M points/s |",
+        f"| `rtobjax sweep` wall time | {st_res['wall']:.1f} s |",
+        f"| `rtobjax sweep` points/s end to end | {st_pps / 1e6:.2f} M points/s ({st_bare / st_pps:.2f}x below bare) |",
+        f"| peak resident memory | {st_res['peak_mb']:.0f} MB |",
+        f"| atlas size on disk (uncompressed {st_res['raw_mb']:.0f} MB) | {st_res['size_mb']:.0f} MB |",
         "",
         "HDF5 filters on the same data (size, write time):",
         "",
