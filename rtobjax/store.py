@@ -226,8 +226,12 @@ def run_sweep(
         total = sum(layout.chunk(c)[1] for c in wanted)
         if progress:
             progress(pts_done, total)
+        t_loop = time.perf_counter()
+        t_first = None
         for c, start, count, res in iter_chunks(spec, todo, layout, devices):
             journal.write(c, start, res)
+            if t_first is None:  # includes compilation
+                t_first = (time.perf_counter() - t_loop, count)
             if stream is not None:
                 t0 = time.perf_counter()
                 sl = layout.chunk(c)[2]
@@ -243,6 +247,10 @@ def run_sweep(
                 raise InputError(f"{part}: not every chunk is done; run the remaining shares first")
             if stream is not None:
                 stream.attrs["write_seconds"] = t_write
+                stream.attrs["loop_seconds"] = time.perf_counter() - t_loop
+                if t_first is not None:
+                    stream.attrs["first_chunk_seconds"] = t_first[0]
+                    stream.attrs["first_chunk_points"] = t_first[1]
                 stream.close()
                 stream = None
                 os.replace(tmp, out)

@@ -70,6 +70,8 @@ def _cli_sweep(sweep_path: Path, out: Path) -> dict:
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     with h5py.File(out) as f:
         write_s = float(f.attrs["write_seconds"])
+        loop = float(f.attrs["loop_seconds"]) - float(f.attrs["first_chunk_seconds"])
+        steady = (f["stable"].size - int(f.attrs["first_chunk_points"])) / loop if loop > 0 else float("nan")
         raw = sum(f[k].size * f[k].dtype.itemsize for k in f if k not in f.attrs["dims"])
     return {
         "wall": wall,
@@ -77,6 +79,7 @@ def _cli_sweep(sweep_path: Path, out: Path) -> dict:
         "size_mb": out.stat().st_size / 1e6,
         "raw_mb": raw / 1e6,
         "write_s": write_s,
+        "steady": steady,
     }
 
 
@@ -143,6 +146,8 @@ def run(quick: bool = False) -> str:
         f"| engine kernel over chunks (values built, results on host) | {eng / 1e6:.1f} M points/s |",
         f"| `rtobjax sweep` wall time (incl. start-up, compile, journal, HDF5) | {res['wall']:.1f} s |",
         f"| `rtobjax sweep` points/s end to end | {pps / 1e6:.2f} M points/s ({bare / pps:.1f}x below bare) |",
+        f"| `rtobjax sweep` points/s after the first chunk (compiled; incl. journal and HDF5 writes) | "
+        f"{res['steady'] / 1e6:.2f} M points/s ({bare / res['steady']:.1f}x below bare) |",
         f"| peak resident memory of `rtobjax sweep` | {res['peak_mb']:.0f} MB |",
         f"| atlas size on disk (uncompressed {res['raw_mb']:.0f} MB) | {res['size_mb']:.0f} MB |",
         f"| atlas write pass (journal -> gzip HDF5) | {res['write_s']:.1f} s, "
@@ -155,6 +160,8 @@ def run(quick: bool = False) -> str:
         f"| bare `stability` kernel (vmap(analyze_point), jit, flat arrays) | {st_bare / 1e6:.2f} M points/s |",
         f"| `rtobjax sweep` wall time | {st_res['wall']:.1f} s |",
         f"| `rtobjax sweep` points/s end to end | {st_pps / 1e6:.2f} M points/s ({st_bare / st_pps:.2f}x below bare) |",
+        f"| `rtobjax sweep` points/s after the first chunk (compiled; incl. journal and HDF5 writes) | "
+        f"{st_res['steady'] / 1e6:.2f} M points/s ({st_bare / st_res['steady']:.2f}x below bare) |",
         f"| peak resident memory | {st_res['peak_mb']:.0f} MB |",
         f"| atlas size on disk (uncompressed {st_res['raw_mb']:.0f} MB) | {st_res['size_mb']:.0f} MB |",
         "",
