@@ -33,6 +33,20 @@ def machine() -> str:
     )
 
 
+def best_of(fn, repeats: int = 3) -> float:
+    """Seconds of the fastest of ``repeats`` calls of ``fn`` after one warm-up
+    call (compilation excluded). ``fn`` must block until its result is ready."""
+    import time
+
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
 def random_points(n: int, dtype="float64", seed: int = 0):
     """``n`` hard-environment points, J, K_p, g_d, g_r log-uniform over the
     paper's sweep ranges, every field a flat ``(n,)`` array of ``dtype``."""

@@ -17,9 +17,9 @@ excluded). Companion matrices are built before the clock starts.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
+
+from . import best_of
 
 #: (analyze, routh, eigvals, np.roots loop, control loop) point counts
 SIZES = {False: (1_000_000, 4_000_000, 200_000, 2_000, 300), True: (20_000, 100_000, 5_000, 100, 20)}
@@ -42,14 +42,7 @@ def _points(n: int, seed: int = 0):
     )
 
 
-def _best(f, repeats: int) -> float:
-    f()  # warm-up / compile
-    best = np.inf
-    for _ in range(repeats):
-        t = time.perf_counter()
-        f()
-        best = min(best, time.perf_counter() - t)
-    return best
+_best = best_of  # shared timing helper (rtobjax.bench.best_of)
 
 
 def _companion(c: np.ndarray) -> np.ndarray:

@@ -17,19 +17,13 @@ import numpy as np
 from ..engine import check_float32, layout_for, make_kernel
 from ..stability import analyze_point
 from ..sweepspec import parse_sweep
-from . import random_points
+from . import best_of, random_points
 
 SWEEP = Path(__file__).resolve().parents[2] / "sweeps" / "large_1e8.toml"
 
 
 def _rate(f, arg, n, reps=3):
-    jax.block_until_ready(f(arg))
-    best = np.inf
-    for _ in range(reps):
-        t = time.perf_counter()
-        jax.block_until_ready(f(arg))
-        best = min(best, time.perf_counter() - t)
-    return n / best
+    return n / best_of(lambda: jax.block_until_ready(f(arg)), reps)
 
 
 def run(quick: bool = False) -> str:

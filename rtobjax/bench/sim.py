@@ -21,15 +21,11 @@ import time
 
 import numpy as np
 
+from . import best_of
+
 
 def _best(fn, reps=3):
-    fn()
-    best = np.inf
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+    return best_of(fn, reps)
 
 
 def _points(n, seed=0):

@@ -31,7 +31,7 @@ import numpy as np
 from ..engine import layout_for, make_kernel
 from ..groups import get_group
 from ..sweepspec import parse_sweep
-from . import random_points
+from . import best_of, random_points
 
 SWEEP = Path(__file__).resolve().parents[2] / "sweeps" / "large_1e8.toml"
 
@@ -40,12 +40,7 @@ def _bare_kernel(group: str, n: int) -> float:
     p = random_points(n)
     fn = get_group(group).fn
     f = jax.jit(jax.vmap(lambda q: fn(q, {})))
-    jax.block_until_ready(f(p))
-    best = np.inf
-    for _ in range(3):
-        t = time.perf_counter()
-        jax.block_until_ready(f(p))
-        best = min(best, time.perf_counter() - t)
+    best = best_of(lambda: jax.block_until_ready(f(p)))
     return n / best
 
 
