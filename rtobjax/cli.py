@@ -28,6 +28,10 @@ def _register():
     )
 
 
+# click >= 8.2 raises this for a group called without a command
+_NO_ARGS = getattr(click.exceptions, "NoArgsIsHelpError", ())
+
+
 def main(argv=None):
     """Entry point: one-line errors, exit 2 on bad input."""
     _register()
@@ -36,6 +40,9 @@ def main(argv=None):
     except InputError as e:
         click.echo(f"rtobjax: error: {e}", err=True)
         sys.exit(2)
+    except _NO_ARGS as e:  # bare `rtobjax`: the help, not an error
+        click.echo(e.ctx.get_help() if getattr(e, "ctx", None) else e.format_message())
+        return 0
     except click.exceptions.Abort:
         click.echo("rtobjax: aborted", err=True)
         sys.exit(130)
