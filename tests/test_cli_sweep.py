@@ -235,3 +235,8 @@ def test_resume_with_another_sweep_is_refused(tmp_path):
     code, _, err = run_cli("sweep", str(sweep), "-o", str(out), "--resume", "--quiet")
     assert code == 2 and "different" in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_bare_command_prints_help():
+    code, out, err = run_cli()
+    assert code == 0 and "Usage: rtobjax" in out and "sweep" in out and not err
