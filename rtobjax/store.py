@@ -246,6 +246,7 @@ def run_sweep(
             if not journal.done_mask().all():
                 raise InputError(f"{part}: not every chunk is done; run the remaining shares first")
             if stream is not None:
+                write_trajectories(stream, spec)
                 stream.attrs["write_seconds"] = t_write
                 stream.attrs["loop_seconds"] = time.perf_counter() - t_loop
                 if t_first is not None:
@@ -364,6 +365,7 @@ def write_atlas_from_journal(spec, layout, journals, kinds, out: Path):
                 block_shape = tuple(s.stop - s.start for s in sl)
                 for k in spec.outputs():
                     f[k][sl] = j.read(k, start, count).reshape(block_shape)
+            write_trajectories(f, spec)
             f.attrs["write_seconds"] = time.perf_counter() - t0
         os.replace(tmp, out)
     except BaseException:
@@ -382,3 +384,35 @@ def sweep(spec: SweepSpec | str | Path, out: str | Path | None = None, **kwargs)
     if out is None:
         return evaluate(spec, devices=kwargs.get("devices"), progress=kwargs.get("progress"))
     return run_sweep(spec, out, **kwargs)
+
+
+def write_trajectories(f, spec: SweepSpec):
+    """Store the step responses of the sweep's ``[trajectories]`` points in the
+    atlas group ``/trajectories``: ``t`` (n_t,), one (n_points, n_t) dataset per
+    output of :class:`rtobjax.simulate.Trajectory`, ``point_index`` (n_points,
+    n_axes) and each axis' value per point. The loop is the continuous linear
+    one under a unit step (documented in the group's attributes)."""
+    tr = spec.trajectories
+    if not tr:
+        return
+    from .params import FIELDS, Params
+    from .simulate import simulate
+
+    names = list(spec.axes)
+    trajs = []
+    for idx in tr["index"]:
+        vals = {k: float(spec.axes[k][i]) for k, i in zip(names, idx)}
+        kw = {k: v for k, v in {**spec.fixed, **vals}.items() if k in FIELDS}
+        trajs.append(simulate(Params(**kw), t_end=tr["t_end"], n_steps=tr["n_steps"], decimate=tr["decimate"]))
+    g = f.create_group("trajectories")
+    g.attrs["command"] = "unit step at t = 0 [N m]"
+    g.attrs["loop"] = "continuous, linear (rtobjax.simulate)"
+    g.attrs["decimate"] = tr["decimate"]
+    g.attrs["t_end"] = tr["t_end"]
+    g.attrs["n_steps"] = tr["n_steps"]
+    g.create_dataset("t", data=np.asarray(trajs[0].t))
+    for field in trajs[0]._fields[1:]:
+        g.create_dataset(field, data=np.stack([np.asarray(getattr(t, field)) for t in trajs]))
+    g.create_dataset("point_index", data=np.asarray(tr["index"], dtype=np.int64))
+    for k, i in zip(names, np.asarray(tr["index"]).T):
+        g.create_dataset(k, data=np.asarray(spec.axes[k])[i])

@@ -17,7 +17,13 @@ g_d = { geomspace = [1, 3000, 121] } # or { linspace = [start, stop, n] }
 g_r = { geomspace = [1, 3000, 121] }
 
 [options.time]                       # options of a metric group (see its docs)
-horizon = 0.5
+t_end = 0.5
+
+[trajectories]                       # optional: store a few points' step responses
+points = [{ J = 0.0072, K_p = 400, g_d = 300, g_r = 300 }]   # nearest grid points
+decimate = 10                        # keep every 10th sample
+t_end = 1.0                          # horizon [s] and grid of the (continuous, linear) loop
+n_steps = 2000
 ```
 
 Axes become the atlas's dimensions in the order the file lists them. Unlisted
@@ -72,6 +78,8 @@ class SweepSpec:
     float32_tolerance: float = 1e-3
     #: set by the engine for float32 sweeps: the float64 validation's result
     float32_check: dict | None = None
+    #: ``[trajectories]``: grid indices of points whose step responses are stored
+    trajectories: dict | None = None
     options: dict[str, dict] = field(default_factory=dict)
     preset: str | None = None
     description: str = ""
@@ -127,8 +135,8 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{source}: malformed TOML: {e}") from None
     for key in doc:
-        if key not in ("sweep", "params", "options"):
-            err(key, "unknown table (expected [sweep], [params], [options.<group>])")
+        if key not in ("sweep", "params", "options", "trajectories"):
+            err(key, "unknown table (expected [sweep], [params], [options.<group>], [trajectories])")
     sw = doc.get("sweep", {})
     if not isinstance(sw, dict):
         err("sweep", "must be a table")
@@ -277,6 +285,7 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
                 if dflt is None:
                     err(f"params.{x}", f"required by metric group {g!r}")
                 fixed_vals[x] = float(dflt)
+    trajectories = _parse_trajectories(doc.get("trajectories"), axes, err)
     return SweepSpec(
         name=name,
         axes=axes,
@@ -291,4 +300,50 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
         description=desc,
         text=text,
         source=source,
+        trajectories=trajectories,
     )
+
+
+def _parse_trajectories(tr, axes: dict[str, np.ndarray], err) -> dict | None:
+    """``[trajectories]``: points (tables of axis values, nearest grid point),
+    decimate, t_end, n_steps -> ``{"index": [[i_axis, ...], ...], ...}``."""
+    if tr is None:
+        return None
+    if not isinstance(tr, dict):
+        err("trajectories", "must be a table")
+    allowed = {"points", "decimate", "t_end", "n_steps"}
+    for k in tr:
+        if k not in allowed:
+            err(f"trajectories.{k}", f"unknown field (expected one of {', '.join(sorted(allowed))})")
+    pts = tr.get("points")
+    if not isinstance(pts, list) or not pts or not all(isinstance(q, dict) for q in pts):
+        err("trajectories.points", "must be a non-empty list of tables of axis values")
+    if len(pts) > 64:
+        err("trajectories.points", f"at most 64 points, got {len(pts)}")
+    index = []
+    for j, q in enumerate(pts):
+        f = f"trajectories.points[{j}]"
+        for k, v in q.items():
+            if k not in axes:
+                err(f"{f}.{k}", f"not a swept axis (axes: {', '.join(axes)})")
+            if not _num(v):
+                err(f"{f}.{k}", f"must be a number, got {v!r}")
+            ax = axes[k]
+            lo, hi = float(ax.min()), float(ax.max())
+            tol = 1e-9 * max(hi - lo, abs(hi), 1e-300)
+            if not (lo - tol <= v <= hi + tol):
+                err(f"{f}.{k}", f"{v:g} is outside the axis range [{lo:g}, {hi:g}]")
+        missing = [k for k in axes if k not in q]
+        if missing:
+            err(f, f"missing axis value(s) {', '.join(missing)}")
+        index.append([int(np.argmin(np.abs(axes[k] - q[k]))) for k in axes])
+    dec = tr.get("decimate", 10)
+    if not isinstance(dec, int) or isinstance(dec, bool) or dec < 1:
+        err("trajectories.decimate", f"must be an integer >= 1, got {dec!r}")
+    t_end = tr.get("t_end", 1.0)
+    if not _num(t_end) or not (t_end > 0) or not math.isfinite(t_end):
+        err("trajectories.t_end", f"must be a number > 0, got {t_end!r}")
+    n_steps = tr.get("n_steps", 2000)
+    if not isinstance(n_steps, int) or isinstance(n_steps, bool) or n_steps < 1:
+        err("trajectories.n_steps", f"must be an integer >= 1, got {n_steps!r}")
+    return {"index": index, "decimate": dec, "t_end": float(t_end), "n_steps": n_steps}
