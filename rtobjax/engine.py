@@ -4,9 +4,10 @@ One kernel of ``layout.kernel_size`` points is compiled once per sweep and
 called for every chunk (the last one padded), so memory is bounded by the
 chunk size whatever the sweep's size. With several local JAX devices the
 chunk's points are sharded across them (``jax.sharding``). The kernel takes
-only the chunk's flat start index; it unravels the indices, gathers the axis
-values and vmaps the metric groups' per-point functions. Dispatch is
-asynchronous: chunk ``i + 1`` is computing while chunk ``i`` is written.
+the chunk's leading indices and split-axis offset, builds the axis values by
+broadcasting coordinate slices and vmaps the metric groups' per-point
+functions. Dispatch is asynchronous: chunk ``i + 1`` is computing while chunk
+``i`` is written.
 
 Two sinks consume the chunks: :func:`evaluate` keeps them in memory (small
 sweeps, tests, notebooks), :func:`rtobjax.store.run_sweep` journals them to
@@ -23,12 +24,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .errors import InputError
 from .groups import EXTRA_PARAMS, get_group
 from .layout import Layout, plan
 from .params import FIELDS, Params
 from .sweepspec import SweepSpec
 
-__all__ = ["make_kernel", "iter_chunks", "evaluate", "layout_for", "check_float32"]
+__all__ = ["make_kernel", "iter_chunks", "evaluate", "layout_for", "check_float32", "require_float32_ok"]
 
 
 def layout_for(spec: SweepSpec, devices=None) -> Layout:
@@ -163,6 +165,7 @@ def evaluate(
 ) -> dict[str, np.ndarray]:
     """The whole sweep in memory: ``{metric: array of spec.shape}`` (bools as
     bool). For sweeps that fit in RAM; use :func:`rtobjax.run_sweep` otherwise."""
+    require_float32_ok(spec)
     layout = layout_for(spec, devices)
     outs = {k: np.empty(spec.size, dtype=d) for k, d in spec.outputs().items()}
     done = 0
@@ -247,3 +250,21 @@ def check_float32(spec: SweepSpec, n: int = 8192, seed: int = 0) -> dict:
     # `marginal` is a float64 rounding band (1e-9): in float32 it means nothing
     verdicts = [v for k, v in dis.items() if k != "marginal"]
     return {"points": n, "disagree": dis, "fraction": max(verdicts, default=0) / max(n, 1)}
+
+
+def require_float32_ok(spec: SweepSpec) -> None:
+    """For a ``compute_dtype = "float32"`` sweep, run :func:`check_float32` and
+    raise ``InputError`` when the disagreement exceeds the sweep's
+    ``float32_tolerance``; otherwise record the check in ``spec.float32_check``
+    (the atlas stores it). Nothing to do for float64 sweeps."""
+    if spec.compute_dtype != "float32":
+        return
+    chk = check_float32(spec)
+    if chk["fraction"] > spec.float32_tolerance:
+        bad = ", ".join(f"{k} {v}" for k, v in chk["disagree"].items() if v)
+        raise InputError(
+            f"{spec.source}: sweep.compute_dtype: float32 verdicts differ from float64 at "
+            f"{100 * chk['fraction']:.2f} % of {chk['points']} validation points ({bad}), above "
+            f"float32_tolerance = {spec.float32_tolerance:g}; use float64"
+        )
+    spec.float32_check = chk

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from . import atlas as _atlas
-from .engine import _kinds, check_float32, iter_chunks, layout_for
+from .engine import _kinds, iter_chunks, layout_for, require_float32_ok
 from .errors import InputError
 from .layout import plan
 from .sweepspec import SweepSpec, load_sweep
@@ -38,6 +38,8 @@ from .sweepspec import SweepSpec, load_sweep
 __all__ = ["run_sweep", "scratch_dir", "scratch_status"]
 
 _META_VERSION = 1
+#: journal fields that must agree for a resume or a merge
+_SAME_SWEEP = ("sweep_sha256", "shape", "chunk_shape", "metrics")
 
 
 def scratch_dir(out: str | Path, share: tuple[int, int] | None = None) -> Path:
@@ -89,7 +91,7 @@ class _Journal:
                 old = json.loads((path / "meta.json").read_text())
             except (OSError, ValueError):
                 raise InputError(f"{path}: damaged or incomplete journal; rerun with --force") from None
-            for key in ("sweep_sha256", "shape", "chunk_shape", "metrics", "tag"):
+            for key in _SAME_SWEEP + ("tag",):
                 if old.get(key) != meta[key]:
                     what = "sweep file" if key == "sweep_sha256" else key
                     raise InputError(f"{path}: --resume: journal is from a different {what}; rerun with --force")
@@ -187,16 +189,7 @@ def run_sweep(
         raise InputError(f"--output {out}: already exists; use --force to overwrite")
     if part.exists() and not (resume or force):
         raise InputError(f"--output {out}: an interrupted sweep left {part}; use --resume or --force")
-    if spec.compute_dtype == "float32":
-        chk = check_float32(spec)
-        if chk["fraction"] > spec.float32_tolerance:
-            bad = ", ".join(f"{k} {v}" for k, v in chk["disagree"].items() if v)
-            raise InputError(
-                f"{spec.source}: sweep.compute_dtype: float32 verdicts differ from float64 at "
-                f"{100 * chk['fraction']:.2f} % of {chk['points']} validation points ({bad}), above "
-                f"float32_tolerance = {spec.float32_tolerance:g}; use float64"
-            )
-        spec.float32_check = chk
+    require_float32_ok(spec)
     layout = layout_for(spec, devices)
     dtypes = spec.outputs()
     kinds = _kinds(spec)
@@ -234,10 +227,7 @@ def run_sweep(
                 t_first = (time.perf_counter() - t_loop, count)
             if stream is not None:
                 t0 = time.perf_counter()
-                sl = layout.chunk(c)[2]
-                shape = tuple(x.stop - x.start for x in sl)
-                for k, v in res.items():
-                    stream[k][sl] = v.reshape(shape)
+                _write_tile(stream, layout, c, res)
                 t_write += time.perf_counter() - t0
             if progress:
                 pts_done += count
@@ -289,7 +279,7 @@ def merge_parts(parts: list[str | Path], out: str | Path, *, force: bool = False
         metas.append((p, meta))
     p0, m0 = metas[0]
     for p, m in metas[1:]:
-        for key in ("sweep_sha256", "shape", "chunk_shape", "metrics"):
+        for key in _SAME_SWEEP:
             if m.get(key) != m0.get(key):
                 what = "sweep" if key == "sweep_sha256" else key
                 raise InputError(f"{p}: from a different {what} than {p0}; nothing merged")
@@ -350,6 +340,14 @@ def wait_for_parts(out: str | Path, n: int, timeout: float, poll: float = 0.5) -
         time.sleep(poll)
 
 
+def _write_tile(f, layout, c: int, flat: dict[str, np.ndarray]):
+    """Write chunk ``c``'s flat per-metric arrays into its hyperslab (one HDF5 chunk)."""
+    sl = layout.chunk(c)[2]
+    shape = tuple(x.stop - x.start for x in sl)
+    for k, v in flat.items():
+        f[k][sl] = v.reshape(shape)
+
+
 def write_atlas_from_journal(spec, layout, journals, kinds, out: Path):
     """Compress the journaled chunks into ``out`` (via a temporary file)."""
     if not isinstance(journals, (list, tuple)):
@@ -360,11 +358,9 @@ def write_atlas_from_journal(spec, layout, journals, kinds, out: Path):
         masks = [j.done_mask() for j in journals]
         with _atlas.create(str(tmp), spec, layout, kinds) as f:
             for c in range(layout.n_chunks):
-                start, count, sl = layout.chunk(c)
+                start, count, _ = layout.chunk(c)
                 j = next(j for j, m in zip(journals, masks) if m[c])
-                block_shape = tuple(s.stop - s.start for s in sl)
-                for k in spec.outputs():
-                    f[k][sl] = j.read(k, start, count).reshape(block_shape)
+                _write_tile(f, layout, c, {k: j.read(k, start, count) for k in spec.outputs()})
             write_trajectories(f, spec)
             f.attrs["write_seconds"] = time.perf_counter() - t0
         os.replace(tmp, out)
@@ -399,20 +395,23 @@ def write_trajectories(f, spec: SweepSpec):
     from .simulate import simulate
 
     names = list(spec.axes)
-    trajs = []
-    for idx in tr["index"]:
-        vals = {k: float(spec.axes[k][i]) for k, i in zip(names, idx)}
-        kw = {k: v for k, v in {**spec.fixed, **vals}.items() if k in FIELDS}
-        trajs.append(simulate(Params(**kw), t_end=tr["t_end"], n_steps=tr["n_steps"], decimate=tr["decimate"]))
+    index = np.asarray(tr["index"], dtype=np.int64)  # (n_points, n_axes)
+    values = {**spec.fixed, **{k: np.asarray(spec.axes[k])[index[:, a]] for a, k in enumerate(names)}}
+    traj = simulate(
+        Params(**{k: v for k, v in values.items() if k in FIELDS}),
+        t_end=tr["t_end"],
+        n_steps=tr["n_steps"],
+        decimate=tr["decimate"],
+    )
     g = f.create_group("trajectories")
     g.attrs["command"] = "unit step at t = 0 [N m]"
     g.attrs["loop"] = "continuous, linear (rtobjax.simulate)"
     g.attrs["decimate"] = tr["decimate"]
     g.attrs["t_end"] = tr["t_end"]
     g.attrs["n_steps"] = tr["n_steps"]
-    g.create_dataset("t", data=np.asarray(trajs[0].t))
-    for field in trajs[0]._fields[1:]:
-        g.create_dataset(field, data=np.stack([np.asarray(getattr(t, field)) for t in trajs]))
-    g.create_dataset("point_index", data=np.asarray(tr["index"], dtype=np.int64))
-    for k, i in zip(names, np.asarray(tr["index"]).T):
-        g.create_dataset(k, data=np.asarray(spec.axes[k])[i])
+    g.create_dataset("t", data=np.asarray(traj.t))
+    for field in traj._fields[1:]:
+        g.create_dataset(field, data=np.asarray(getattr(traj, field)))
+    g.create_dataset("point_index", data=index)
+    for k in names:
+        g.create_dataset(k, data=values[k])

@@ -51,3 +51,6 @@ def test_float32_at_the_boundary_is_refused(tmp_path):
     with pytest.raises(InputError, match="compute_dtype: float32 verdicts differ"):
         rtobjax.run_sweep(rtobjax.parse_sweep(text, source="edge.toml"), out)
     assert not out.exists() and not (tmp_path / "f32.h5.part").exists()
+    # the in-memory engine applies the same check
+    with pytest.raises(InputError, match="compute_dtype: float32 verdicts differ"):
+        rtobjax.evaluate(rtobjax.parse_sweep(text, source="edge.toml"))
