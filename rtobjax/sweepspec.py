@@ -124,6 +124,10 @@ def _num(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
+def _int(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
 def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep") -> SweepSpec:
     """Validate the TOML ``text`` of a sweep (``source`` names it in errors)."""
 
@@ -162,7 +166,7 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
     if len(set(metrics)) != len(metrics):
         err("sweep.metrics", "lists a group twice")
     chunk = sw.get("chunk_size", DEFAULT_CHUNK)
-    if not isinstance(chunk, int) or isinstance(chunk, bool) or chunk < 1:
+    if not _int(chunk) or chunk < 1:
         err("sweep.chunk_size", f"must be an integer >= 1, got {chunk!r}")
     dtype = sw.get("dtype", "float64")
     if dtype not in _DTYPES:
@@ -208,7 +212,7 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
             if not isinstance(spec, list) or len(spec) != 3 or not all(_num(v) for v in spec[:2]):
                 err(f"{f}.{kind}", "must be [start, stop, n] with numbers start, stop")
             start, stop, n = spec
-            if not isinstance(n, int) or isinstance(n, bool):
+            if not _int(n):
                 err(f"{f}.{kind}", f"n must be an integer, got {n!r}")
             if n < 1:
                 err(f"{f}.{kind}", f"n must be >= 1, got {n}")
@@ -338,12 +342,12 @@ def _parse_trajectories(tr, axes: dict[str, np.ndarray], err) -> dict | None:
             err(f, f"missing axis value(s) {', '.join(missing)}")
         index.append([int(np.argmin(np.abs(axes[k] - q[k]))) for k in axes])
     dec = tr.get("decimate", 10)
-    if not isinstance(dec, int) or isinstance(dec, bool) or dec < 1:
+    if not _int(dec) or dec < 1:
         err("trajectories.decimate", f"must be an integer >= 1, got {dec!r}")
     t_end = tr.get("t_end", 1.0)
     if not _num(t_end) or not (t_end > 0) or not math.isfinite(t_end):
         err("trajectories.t_end", f"must be a number > 0, got {t_end!r}")
     n_steps = tr.get("n_steps", 2000)
-    if not isinstance(n_steps, int) or isinstance(n_steps, bool) or n_steps < 1:
+    if not _int(n_steps) or n_steps < 1:
         err("trajectories.n_steps", f"must be an integer >= 1, got {n_steps!r}")
     return {"index": index, "decimate": dec, "t_end": float(t_end), "n_steps": n_steps}
