@@ -45,9 +45,9 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.linalg import expm
 
 from .errors import InputError
+from .expm import expm_hold
 from .params import Params
 from .simulate import MIN_SAMPLES, Command, Grid, command_signal, metric_options
 
@@ -126,12 +126,12 @@ def filter_coefficients(g, T_s, method: str):
 
 def plant_zoh(p: Params, T_s):
     """Exact ZOH discretisation of the plant ``(theta, omega)`` driven by the
-    current: ``(Ad (2, 2), bd (2,))``."""
-    M = jnp.zeros((3, 3))
-    M = M.at[0, 1].set(T_s).at[1, 0].set(-p.K_env / p.J * T_s).at[1, 1].set(-p.B / p.J * T_s)
-    M = M.at[1, 2].set(p.K_t / p.J * T_s)
-    E = expm(M)
-    return E[:2, :2], E[:2, 2]
+    current: ``(Ad (2, 2), bd (2,))`` (:func:`rtobjax.expm.expm_hold`)."""
+    z = jnp.zeros_like(p.J)
+    F = jnp.stack([jnp.stack([z, z + 1.0]), jnp.stack([-p.K_env / p.J, -p.B / p.J])])
+    g = jnp.stack([z, p.K_t / p.J])
+    Ad, W = expm_hold(F, g, T_s, q=1)
+    return Ad, W[:, 0]
 
 
 def _coefficients(p: Params, T_s, method: str):
@@ -217,9 +217,9 @@ def analyze_digital(params: Params, T_s, method: str = "tustin") -> dict:
     return {k: v.reshape(shape) for k, v in out.items()}
 
 
-def _run(p, cmd, grid: Grid, method, i_max, step_out, acc0):
+def _run(p, cmd, grid: Grid, method, i_max, step_out, acc0, coef=None):
     T_s = grid.dt
-    coef = _coefficients(p, T_s, method)
+    coef = _coefficients(p, T_s, method) if coef is None else coef
 
     def body(carry, k):
         z, acc = carry
@@ -253,8 +253,16 @@ def simulate_digital_flat(flat: Params, cmd: Command, grid: Grid, method: str = 
     return jax.vmap(lambda q: simulate_digital_point(q, cmd, grid, method, i_max))(flat)
 
 
-def digital_metrics_point(p: Params, cmd: Command, grid: Grid, method="tustin", i_max=None, mopts=None):
-    """Step metrics of the digital loop at one point (samples ``k T_s``)."""
+def digital_coefficients(p: Params, grid: Grid, method: str = "tustin"):
+    """Per-point constants of the sampled loop (plant ZOH by ``expm``, the two
+    discretised filters), split from the scan as in
+    :func:`rtobjax.simulate.linear_coefficients`."""
+    return _coefficients(p, grid.dt, method)
+
+
+def digital_metrics_point(p: Params, cmd: Command, grid: Grid, method="tustin", i_max=None, mopts=None, coef=None):
+    """Step metrics of the digital loop at one point (samples ``k T_s``);
+    ``coef``: :func:`digital_coefficients` if already computed."""
     from . import step_metrics as sm
 
     o = mopts if mopts is not None else metric_options(cmd, grid.n_steps)
@@ -262,7 +270,7 @@ def digital_metrics_point(p: Params, cmd: Command, grid: Grid, method="tustin", 
     def step_out(acc, k, t, out):
         return sm.update(acc, k, t, out["tau_ext_hat"], out["tau_cmd"], out["i"], o)
 
-    acc = _run(p, cmd, grid, method, i_max, step_out, sm.init())
+    acc = _run(p, cmd, grid, method, i_max, step_out, sm.init(), coef)
     return sm.finalize(acc, o, grid.dt)
 
 

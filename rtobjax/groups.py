@@ -54,5 +54,7 @@ def get_group(name: str) -> MetricGroup:
 
 
 def _load_builtin():
-    from . import groups_stability  # noqa: F401
-    from . import groups_time  # noqa: F401
+    from . import (
+        groups_stability,  # noqa: F401
+        groups_time,  # noqa: F401
+    )

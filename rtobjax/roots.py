@@ -57,6 +57,22 @@ class QuadFactors(NamedTuple):
     be2: jnp.ndarray
 
 
+def _cbrt(x):
+    """Real cube root in vectorisable arithmetic: ``exp(log|x|/3)`` and one
+    Newton step (``y - (y - |x|/y^2)/3``, which also cannot overflow), with
+    the sign of ``x``. ``jnp.cbrt`` lowers to a scalar libm call on XLA CPU
+    that keeps LLVM from vectorising the whole fused loop around it: a chain
+    of 1000 flops runs at 4.5 M points/s with one ``cbrt`` in it and at 19.5 M
+    with an ``exp`` instead (2^20 points, 2 cores). The exp/log pair is
+    accurate to a few ulps; the Newton step brings it to ~1 ulp."""
+    ax = jnp.abs(x)
+    y = jnp.exp(jnp.log(ax) / 3.0)
+    ok = (y > 0) & jnp.isfinite(y)
+    y_ = jnp.where(ok, y, 1.0)
+    y = jnp.where(ok, y_ - (y_ - ax / (y_ * y_)) / 3.0, y)
+    return jnp.where(x < 0, -y, y)
+
+
 def _safe_div(a, b):
     ok = b != 0
     return jnp.where(ok, a / jnp.where(ok, b, 1.0), 0.0)
@@ -69,8 +85,8 @@ def cubic_max_real_root(a, b, c):
     Q = 2.0 * a**3 / 27.0 - a * b / 3.0 + c
     disc = (Q / 2.0) ** 2 + (P / 3.0) ** 3
     # one real root: cancellation-free Cardano
-    A = -jnp.sign(Q) * jnp.cbrt(jnp.abs(Q) / 2.0 + jnp.sqrt(jnp.maximum(disc, 0.0)))
-    A = jnp.where(Q == 0, jnp.cbrt(jnp.sqrt(jnp.maximum(disc, 0.0))), A)
+    A = -jnp.sign(Q) * _cbrt(jnp.abs(Q) / 2.0 + jnp.sqrt(jnp.maximum(disc, 0.0)))
+    A = jnp.where(Q == 0, _cbrt(jnp.sqrt(jnp.maximum(disc, 0.0))), A)
     x1 = A - _safe_div(P, 3.0 * A)
     # three real roots: trigonometric form, k = 0 is the largest
     m = jnp.sqrt(jnp.maximum(-P / 3.0, 0.0))
@@ -121,7 +137,7 @@ def cubic_real_roots(a, b, c, d, newton: int = 2):
     disc = (Q / 2.0) ** 2 + (P / 3.0) ** 3
     three = disc <= 0
     sq = jnp.sqrt(jnp.where(three, 0.0, disc))
-    U = -jnp.where(Q >= 0, 1.0, -1.0) * jnp.cbrt(jnp.abs(Q) / 2.0 + sq)
+    U = -jnp.where(Q >= 0, 1.0, -1.0) * _cbrt(jnp.abs(Q) / 2.0 + sq)
     x1 = U - _safe_div(P, 3.0 * U)
     m = jnp.sqrt(jnp.maximum(-P / 3.0, 0.0))
     ct = jnp.cos(jnp.arccos(jnp.clip(_safe_div(-Q / 2.0, m**3), -1.0, 1.0)) / 3.0)
@@ -135,7 +151,7 @@ def cubic_real_roots(a, b, c, d, newton: int = 2):
     t_dom = jnp.where(jnp.abs(t_hi) >= jnp.abs(t_lo), t_hi, t_lo)
     r = polish(jnp.where(three, t_dom, x1 - sh))
     # deflation a (k - r)(k^2 + e k + f)
-    back = (r != 0) & (jnp.abs(r) >= jnp.cbrt(jnp.abs(C)))
+    back = (r != 0) & (jnp.abs(r) >= _cbrt(jnp.abs(C)))
     r_ = jnp.where(r != 0, r, 1.0)
     f_b = -C / r_
     e_b = (f_b - B) / r_
@@ -231,7 +247,7 @@ def quartic_factors(a4, a3, a2, a1, a0, iters: int = 2) -> QuadFactors:
     b3, b2, b1, b0 = a3 / a4, a2 / a4, a1 / a4, a0 / a4
     rho = jnp.maximum(
         jnp.maximum(jnp.abs(b3), jnp.sqrt(jnp.abs(b2))),
-        jnp.maximum(jnp.cbrt(jnp.abs(b1)), jnp.sqrt(jnp.sqrt(jnp.abs(b0)))),
+        jnp.maximum(_cbrt(jnp.abs(b1)), jnp.sqrt(jnp.sqrt(jnp.abs(b0)))),
     )
     rho = jnp.where(rho > 0, rho, 1.0)
     cs = (b3 / rho, b2 / rho**2, b1 / rho**3, b0 / rho**4)

@@ -43,6 +43,8 @@ Everything is a pure per-point function vmapped over flattened points and
 from __future__ import annotations
 
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
 from typing import NamedTuple
@@ -50,9 +52,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.scipy.linalg import expm
 
 from .errors import InputError
+from .expm import expm_hold
 from .model import state_space
 from .params import Params
 
@@ -185,13 +187,11 @@ def discretize_foh(A, b, dt):
     """Exact first-order-hold discretisation of ``x' = A x + b u`` over ``dt``.
 
     ``A``: (n, n), ``b``: (n,) -> ``(Ad (n, n), g0 (n,), g1 (n,))`` with
-    ``x_{k+1} = Ad x_k + g0 u_k + g1 u_{k+1}``."""
-    n = A.shape[0]
-    M = jnp.zeros((n + 2, n + 2), A.dtype)
-    M = M.at[:n, :n].set(A * dt).at[:n, n].set(b * dt).at[n, n + 1].set(1.0)
-    E = expm(M)
-    g1 = E[:n, n + 1]
-    return E[:n, :n], E[:n, n] - g1, g1
+    ``x_{k+1} = Ad x_k + g0 u_k + g1 u_{k+1}``; from the exponential of the
+    augmented matrix above (:func:`rtobjax.expm.expm_hold`)."""
+    Ad, W = expm_hold(A, b, dt, q=2)
+    g1 = W[:, 1]
+    return Ad, W[:, 0] - g1, g1
 
 
 def current_gains(p: Params):
@@ -209,15 +209,25 @@ def _matvec(M, x):
     return [sum(M[r, j] * x[j] for j in range(n)) for r in range(n)]
 
 
-def linear_scan(p: Params, cmd: Command, grid: Grid, step_out, init_acc):
+def linear_coefficients(p: Params, grid: Grid):
+    """Per-point constants of the exact recursion: ``(Ad (4, 4), g0 (4,), g1
+    (4,), c (4,), (k_w, k_d, k_r, k_c))`` (:func:`discretize_foh`,
+    :func:`current_gains`). Split from the scan so that the batched ``expm``
+    (a dot inside a while loop) runs in its own XLA call: see
+    :func:`time_metrics`."""
+    A, b, c, _ = state_space(p)
+    Ad, g0, g1 = discretize_foh(A, b, grid.dt)
+    return Ad, g0, g1, c, current_gains(p)
+
+
+def linear_scan(p: Params, cmd: Command, grid: Grid, step_out, init_acc, coefs=None):
     """Run the exact recursion at one point, threading an accumulator.
 
     ``step_out(acc, k, t_k, u_k, x_k (list of 4), outputs dict) -> acc`` is
     called at every grid point ``k = 0..n_steps``. Returns the final ``acc``.
+    ``coefs``: :func:`linear_coefficients` of ``p`` if already computed.
     """
-    A, b, c, _ = state_space(p)
-    Ad, g0, g1 = discretize_foh(A, b, grid.dt)
-    k_w, k_d, k_r, k_c = current_gains(p)
+    Ad, g0, g1, c, (k_w, k_d, k_r, k_c) = linear_coefficients(p, grid) if coefs is None else coefs
     dt = grid.dt
 
     def outputs(x, u):
@@ -241,7 +251,7 @@ def linear_scan(p: Params, cmd: Command, grid: Grid, step_out, init_acc):
         x = [Ax[r] + g0[r] * u + g1[r] * u1 for r in range(4)]
         return (x, acc), None
 
-    x0 = [jnp.zeros((), A.dtype)] * 4
+    x0 = [jnp.zeros((), Ad.dtype)] * 4
     (x, acc), _ = jax.lax.scan(body, (x0, init_acc), jnp.arange(grid.n_steps))
     t = grid.n_steps * dt
     return step_out(acc, jnp.asarray(grid.n_steps), t, x, outputs(x, command_signal(cmd, t)))
@@ -346,9 +356,12 @@ def metric_options(cmd: Command, n_steps: int, **kw):
     return MetricOptions(yfinal=cmd.final, scale=scale if scale > 0 else 1.0, n_steps=n_steps, **kw)
 
 
-def linear_metrics_point(p: Params, cmd: Command = DEFAULT_COMMAND, grid: Grid = DEFAULT_GRID, mopts=None) -> dict:
+def linear_metrics_point(
+    p: Params, cmd: Command = DEFAULT_COMMAND, grid: Grid = DEFAULT_GRID, mopts=None, coefs=None
+) -> dict:
     """Step metrics (:mod:`rtobjax.step_metrics`) of one point of the
-    continuous linear loop, accumulated inside the scan (no trajectory kept)."""
+    continuous linear loop, accumulated inside the scan (no trajectory kept);
+    ``coefs``: :func:`linear_coefficients` if already computed."""
     from . import step_metrics as sm
 
     o = mopts if mopts is not None else metric_options(cmd, grid.n_steps)
@@ -356,42 +369,41 @@ def linear_metrics_point(p: Params, cmd: Command = DEFAULT_COMMAND, grid: Grid =
     def step_out(acc, k, t, x, out):
         return sm.update(acc, k, t, out["tau_ext_hat"], out["tau_cmd"], out["i"], o)
 
-    acc = linear_scan(p, cmd, grid, step_out, sm.init())
+    acc = linear_scan(p, cmd, grid, step_out, sm.init(), coefs)
     return sm.finalize(acc, o, grid.dt)
 
 
-def _metrics_point_fn(cmd, grid, T_s, method, nl, mkw):
-    """Per-point metrics function for the static settings (one of the three
-    models). ``T_s``: ``None`` (continuous) or a concrete sample period."""
+def _metrics_fns(cmd, grid, T_s, method, nl, mkw):
+    """``(prepare, run)`` for one point of the chosen model (static settings):
+    ``prepare(p)`` -> the per-point constants (the ``expm``-based
+    discretisations), ``run(p, constants)`` -> the metrics dict. ``T_s``:
+    ``None`` (continuous) or a concrete sample period."""
+    mo = metric_options(cmd, grid.n_steps, **mkw)
     if T_s is not None:
-        from .digital import digital_metrics_point
+        from .digital import digital_coefficients, digital_metrics_point
 
         i_max = None if nl is None else nl.i_max
-        return lambda q: digital_metrics_point(q, cmd, grid, method, i_max, metric_options(cmd, grid.n_steps, **mkw))
+        return (
+            lambda q: digital_coefficients(q, grid, method),
+            lambda q, c: digital_metrics_point(q, cmd, grid, method, i_max, mo, c),
+        )
     if nl is not None and nl.active:
         from .nonlinear import nonlinear_metrics_point
 
-        return lambda q: nonlinear_metrics_point(q, cmd, grid, nl, metric_options(cmd, grid.n_steps, **mkw))
-    return lambda q: linear_metrics_point(q, cmd, grid, metric_options(cmd, grid.n_steps, **mkw))
+        return (lambda q: (), lambda q, c: nonlinear_metrics_point(q, cmd, grid, nl, mo))
+    return (lambda q: linear_coefficients(q, grid), lambda q, c: linear_metrics_point(q, cmd, grid, mo, c))
 
 
 _COMPILED: dict = {}
 
 
-def _blocked(key, point_fn, ndev):
-    """``(ndev, n_blocks, block)`` points -> metrics: ``pmap`` over devices (CPU
-    cores when XLA runs several host devices), ``lax.map`` over blocks (cache-
-    sized), ``vmap`` inside a block."""
-    if key not in _COMPILED:
-        inner = lambda a: jax.lax.map(jax.vmap(point_fn), a)  # noqa: E731
-        _COMPILED[key] = (
-            jax.pmap(inner)
-            if ndev > 1
-            else jax.jit(
-                lambda a: jax.tree_util.tree_map(lambda v: v[None], inner(jax.tree_util.tree_map(lambda v: v[0], a)))
-            )
-        )
-    return _COMPILED[key]
+def default_workers() -> int:
+    """Threads :func:`time_metrics` runs blocks on: the CPU cores this process
+    may use (``os.sched_getaffinity``)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
 
 
 def time_metrics(
@@ -404,13 +416,21 @@ def time_metrics(
     method: str = "tustin",
     nonlinear=None,
     block: int = 4096,
+    workers: int | None = None,
     **metric_kw,
 ) -> dict:
     """Step metrics (:mod:`rtobjax.step_metrics`) of every point of ``params``
     without keeping trajectories: memory ``O(points)``.
 
     Points are processed in blocks of ``block`` (4096 keeps the scan's working
-    set in cache), ``lax.map``-ped on one device. ``T_s`` (concrete, scalar) selects the digital loop. Returns
+    set in cache: larger blocks measured slower). Each block is one XLA call
+    of the vmapped scan; ``workers`` threads (default
+    :func:`default_workers`) run blocks concurrently, because XLA runs a scan
+    on one core. The per-point constants (``expm``) of a wave of blocks are
+    computed first, in the calling thread and with no scan in flight: batched
+    ``expm`` contains a dot inside a while loop, and two such calls in flight
+    at once deadlocked XLA's CPU runtime (jax 0.10.2; two concurrent scans do
+    not). ``T_s`` (concrete, scalar) selects the digital loop. Returns
     ``{metric: array of params.shape}``.
     """
     cmd = command if command is not None else DEFAULT_COMMAND
@@ -423,19 +443,38 @@ def time_metrics(
             raise InputError("T_s: the digital controller supports only the nonlinear option i_max")
     else:
         grid = check_grid(t_end, n_steps)
+    if workers is None:
+        workers = default_workers()
+    elif isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise InputError(f"workers: must be an integer >= 1, got {workers!r}")
     flat, shape = broadcast_params(params)
     n = flat.J.shape[0]
-    # one device: pmap over several forced host devices deadlocked on this
-    # JAX (0.10.2, CPU) in our runs, so every block runs on one core
-    ndev = 1
     # block: a power of two (>= 64) so that few distinct shapes get compiled
-    blk = min(block, max(64, 1 << (max(1, -(-n // ndev)) - 1).bit_length()))
-    nb = -(-n // (ndev * blk))
-    total = ndev * nb * blk
-    idx = np.minimum(np.arange(total), n - 1)  # pad by repeating the last point
-    arrs = Params(*(np.asarray(v)[idx].reshape(ndev, nb, blk) for v in flat))
+    blk = min(block, max(64, 1 << (max(1, n) - 1).bit_length()))
+    nb = -(-n // blk)
+    idx = np.minimum(np.arange(nb * blk), n - 1)  # pad by repeating the last point
+    arrs = Params(*(np.asarray(v)[idx].reshape(nb, blk) for v in flat))
     mkw = tuple(sorted(metric_kw.items()))
-    key = (cmd, grid, T_s, method, nonlinear, mkw, ndev)
-    fn = _blocked(key, _metrics_point_fn(cmd, grid, T_s, method, nonlinear, dict(mkw)), ndev)
-    out = fn(arrs)
-    return {k: np.asarray(v).reshape(-1)[:n].reshape(shape) for k, v in out.items()}
+    key = (cmd, grid, T_s, method, nonlinear, mkw)
+    if key not in _COMPILED:
+        prep, run = _metrics_fns(cmd, grid, T_s, method, nonlinear, dict(mkw))
+        _COMPILED[key] = (jax.jit(jax.vmap(prep)), jax.jit(jax.vmap(run)))
+    prep, run = _COMPILED[key]
+    out: dict = {}
+
+    def task(q, c):
+        return {k: np.asarray(v) for k, v in run(q, c).items()}
+
+    workers = min(workers, nb)
+    wave = 4 * workers  # blocks per wave: bounds the constants held in memory
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for w0 in range(0, nb, wave):
+            ids = range(w0, min(nb, w0 + wave))
+            qs = [Params(*(a[j] for a in arrs)) for j in ids]
+            cs = [jax.tree_util.tree_map(np.asarray, prep(q)) for q in qs]
+            for j, res in zip(ids, pool.map(task, qs, cs), strict=True):
+                for k, v in res.items():
+                    if k not in out:
+                        out[k] = np.empty((nb, blk), v.dtype)
+                    out[k][j] = v
+    return {k: v.reshape(-1)[:n].reshape(shape) for k, v in out.items()}

@@ -38,6 +38,13 @@ def test_matches_control_step_info(p):
     lti = control.step_info(control.ss(A, b[:, None], c[None, :], 0), T=t)
     for ours, theirs in PAIRS.items():
         for got in (on_line[ours], off_line[ours]):
+            if ours == "peak_time" and got is on_line[ours] and lti["Overshoot"] < 1e-3:
+                # time_metrics' samples come from another compiled program and
+                # differ from simulate()'s by rounding; on a flat peak (ties to
+                # ~1e-15) the argmax is then either tie: check the value there
+                kk = int(round(float(got) / (t[1] - t[0])))
+                assert y.max() - y[kk] <= 1e-12 * abs(y.max()), ours
+                continue
             np.testing.assert_allclose(float(got), ref[theirs], rtol=1e-9, atol=1e-12, err_msg=ours)
         if ours == "peak_time" and lti["Overshoot"] < 1e-3:
             continue  # a monotone response peaks where rounding says: not comparable
