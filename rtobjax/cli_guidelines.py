@@ -50,9 +50,7 @@ def _write_atomic(path: str, text: str):
     show_default=True,
     help="Requirement: max_stable_K_p >= FACTOR * K_p.",
 )
-@click.option(
-    "--min-bandwidth", type=float, default=None, help="Requirement on the atlas's bandwidth metric."
-)
+@click.option("--min-bandwidth", type=float, default=None, help="Requirement on the atlas's bandwidth metric.")
 @click.option("--bandwidth-metric", default=None, help="Name of the bandwidth metric (default: auto).")
 @click.option("--max-cutoff", type=float, default=None, help="Requirement: g_d, g_r <= this [rad/s].")
 def guidelines_cmd(atlas_files, md_out, json_out, kp_factor, min_bandwidth, bandwidth_metric, max_cutoff):

@@ -34,9 +34,7 @@ def _default_axes(atlas, x, y):
     if y is None:
         y = "g_r" if "g_r" in multi and x != "g_r" else next((k for k in multi if k != x), None)
     if x is None or y is None:
-        raise InputError(
-            f"{atlas.path}: needs two axes with several values to plot (axes: {', '.join(atlas.axes)})"
-        )
+        raise InputError(f"{atlas.path}: needs two axes with several values to plot (axes: {', '.join(atlas.axes)})")
     return x, y
 
 
@@ -50,20 +48,15 @@ def _default_axes(atlas, x, y):
     "where",
     multiple=True,
     metavar="NAME=VALUE",
-    help="Fix another axis at its coordinate nearest VALUE "
-    "(repeatable); unfixed axes take their first value.",
+    help="Fix another axis at its coordinate nearest VALUE (repeatable); unfixed axes take their first value.",
 )
 @click.option("--surface", is_flag=True, help="3-D surface instead of a 2-D map.")
 @click.option("--facet", default=None, metavar="AXIS", help="Small multiples over the values of AXIS.")
-@click.option(
-    "-o", "--output", "output", required=True, metavar="OUT.png", help="Figure to write (.png/.pdf/.svg)."
-)
+@click.option("-o", "--output", "output", required=True, metavar="OUT.png", help="Figure to write (.png/.pdf/.svg).")
 @click.option("--width", type=int, default=None, help="Width in pixels [default 1200; 1800 with --facet].")
 @click.option("--height", type=int, default=None, help="Height in pixels [default 900; 1100 with --facet].")
 @click.option("--size", default=None, metavar="WxH", help="Both, in pixels, e.g. 1600x1000.")
-@click.option(
-    "--dpi", type=int, default=150, show_default=True, help="Dots per inch (sets text size vs pixels)."
-)
+@click.option("--dpi", type=int, default=150, show_default=True, help="Dots per inch (sets text size vs pixels).")
 def plot(atlas_file, metric, x, y, where, surface, facet, output, width, height, size, dpi):
     """Draw METRIC of ATLAS.h5 over two axes, the others fixed by --where."""
     from . import plots
@@ -96,9 +89,7 @@ def plot(atlas_file, metric, x, y, where, surface, facet, output, width, height,
 
 
 @cli.command()
-@click.option(
-    "--out", "out", default="results/paper", show_default=True, metavar="DIR", help="Output folder."
-)
+@click.option("--out", "out", default="results/paper", show_default=True, metavar="DIR", help="Output folder.")
 @click.option("--pdf", is_flag=True, help="Also write every figure as PDF.")
 @click.option(
     "--grid",

@@ -306,9 +306,7 @@ def _planes(atlas, metrics: list[str]):
             except InputError:
                 raise
             except Exception as e:  # noqa: BLE001 - damaged data is the file's problem
-                raise InputError(
-                    f"{atlas.path}: cannot read {m!r} ({' '.join(str(e).split())[:120]})"
-                ) from None
+                raise InputError(f"{atlas.path}: cannot read {m!r} ({' '.join(str(e).split())[:120]})") from None
             v = np.asarray(v)
             if transpose:
                 v = v.T
@@ -426,9 +424,7 @@ def slice_guidelines(
                 "hi": hi,
                 "n_points": nb,
                 "stable_fraction": float((st & mv).sum() / nb) if nb else None,
-                "stable_fraction_paper": (float((sp & mv).sum() / nb) if nb else None)
-                if sp is not None
-                else None,
+                "stable_fraction_paper": (float((sp & mv).sum() / nb) if nb else None) if sp is not None else None,
                 "best_spectral_abscissa": None,
             }
             if sa is not None and (st & mv).any():
@@ -478,9 +474,7 @@ def slice_guidelines(
                 stable_fraction=float(st.sum() / nz),
                 stable_fraction_paper=float(sp.sum() / nz) if sp is not None else None,
                 paper_false_stable=pfs,
-                paper_false_stable_fraction=(float(pfs / sp.sum()) if sp.sum() else None)
-                if sp is not None
-                else None,
+                paper_false_stable_fraction=(float(pfs / sp.sum()) if sp.sum() else None) if sp is not None else None,
                 bands=band_rows,
                 best_margin=best_margin,
                 best_K_p=best_kp,

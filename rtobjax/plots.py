@@ -160,9 +160,7 @@ def check_request(atlas, metric: str, x: str, y: str, where: Mapping[str, float]
         if len(atlas.axes[name]) < 2 and opt != "--facet":
             raise InputError(f"{atlas.path}: {opt} {name!r} has a single value; choose an axis with several")
     if len(set(plotted)) != len(plotted):
-        raise InputError(
-            f"{atlas.path}: --x, --y and --facet must be different axes (got {', '.join(plotted)})"
-        )
+        raise InputError(f"{atlas.path}: --x, --y and --facet must be different axes (got {', '.join(plotted)})")
     idx = {}
     for name, value in where.items():
         i = atlas.nearest(name, float(value))  # InputError: unknown axis / out of range
@@ -675,9 +673,7 @@ def paper_figure(
     fig.legend(handles=handles, loc="lower center", ncols=len(handles), fontsize="medium", frameon=False)
     env = _env_text(atlas)
     kind = "the truth (full Routh-Hurwitz)" if truth else "the paper's criterion $f_1 > 0$ (eq. 3)"
-    fig.suptitle(
-        (title or atlas.attrs.get("sweep_description", "") or env) + f"\ncoloured by {kind}", fontsize="large"
-    )
+    fig.suptitle((title or atlas.attrs.get("sweep_description", "") or env) + f"\ncoloured by {kind}", fontsize="large")
     fig.subplots_adjust(left=0.01, right=0.97, bottom=0.07, top=0.87, wspace=0.08, hspace=0.18)
     return fig
 
@@ -726,13 +722,10 @@ def verdict_figure(
         plt.Line2D([], [], color="k", ls="--", label=r"paper's boundary $f_1 = 0$"),
         plt.Line2D([], [], marker="o", mfc="white", mec="k", ls="none", label="nominal 300 rad/s"),
     ]
-    fig.legend(
-        handles=handles, loc="outside lower center", ncols=len(handles), fontsize="medium", frameon=False
-    )
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize="medium", frameon=False)
     env = _env_text(atlas)
     fig.suptitle(
-        (title or atlas.attrs.get("sweep_description", "") or env)
-        + "\nverdict maps (top view of the truth figure)",
+        (title or atlas.attrs.get("sweep_description", "") or env) + "\nverdict maps (top view of the truth figure)",
         fontsize="large",
     )
     return fig

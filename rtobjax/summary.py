@@ -37,8 +37,7 @@ def summarize(atlas: Atlas) -> dict:
     by_axis = {ax: np.zeros(len(v)) for ax, v in atlas.axes.items()}
     count_axis = {ax: np.zeros(len(v)) for ax, v in atlas.axes.items()}
     gens = {
-        k: _blocks(atlas, k)
-        for k in ("stable", "stable_paper") + tuple(m for m in ("valid", "marginal") if m in have)
+        k: _blocks(atlas, k) for k in ("stable", "stable_paper") + tuple(m for m in ("valid", "marginal") if m in have)
     }
     while True:
         try:
