@@ -19,13 +19,18 @@ A real quartic is split into two real quadratic factors
    the resultant of the two factors; where it vanishes (a root shared by both
    factors) the step is skipped and that double root keeps the closed form's
    ~sqrt(eps) accuracy, as it would with any solver.
+   ``iters = 3`` by default: with 2, one of the 3000 wide-span quartics of
+   ``tests/test_roots.py`` kept a root at 2e-11 relative; 3 bring every
+   root of that set to ~1e-16.
 
-Performance note: XLA's CPU loop fusion recomputes shared intermediates in
-each output's fusion (the compiled ``analyze`` holds ~10 copies of the closed
-form's cosines where the traced program has 2). ``lax.optimization_barrier``
-is dropped by the CPU pipeline; a ``while_loop`` pass-through did cut the CPU
-time by ~18 % but, under ``vmap``, returned wrong roots for some points
-(XLA 0.10.2 CPU), so it is not used.
+Performance notes (XLA CPU, measured on 2^20 points, 2 cores): XLA's CPU
+loop fusion recomputes shared intermediates once per consumer (the compiled
+``analyze`` held ~10 copies of the closed form's cosines where the traced
+program has 2, 9030 HLO ops in all); the multi-output results here go
+through :func:`rtobjax.fusion.fused`, which brings ``analyze`` to 2456 ops
+and 2.2x the throughput. ``jnp.cbrt`` is a scalar libm call that keeps LLVM
+from vectorising the loop around it; :func:`_cbrt` is exp/log plus a Newton
+step (the factorisation alone went from 5.8 to 10.2 M points/s).
 
 Everything is real arithmetic (XLA's complex kernels on CPU are several times
 slower). ``tests/test_roots.py`` compares with ``np.roots`` over the
@@ -37,6 +42,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+
+from .fusion import fused
 
 __all__ = [
     "QuadFactors",
@@ -164,10 +171,12 @@ def cubic_real_roots(a, b, c, d, newton: int = 2):
     ok = cubic & jnp.isfinite(r) & jnp.isfinite(e) & jnp.isfinite(f)
     # degenerate / overflowing cubic: b k^2 + c k + d
     ql = _quadratic_real_roots(b, c, d)
-    return (
-        jnp.where(ok, out[0], ql[0]),
-        jnp.where(ok, out[1], ql[1]),
-        jnp.where(ok, out[2], jnp.inf),
+    return fused(
+        (
+            jnp.where(ok, out[0], ql[0]),
+            jnp.where(ok, out[1], ql[1]),
+            jnp.where(ok, out[2], jnp.inf),
+        )
     )
 
 
@@ -233,7 +242,7 @@ def _refits(a1, b1, a2, b2, cs):
     return out
 
 
-def quartic_factors(a4, a3, a2, a1, a0, iters: int = 2) -> QuadFactors:
+def quartic_factors(a4, a3, a2, a1, a0, iters: int = 3) -> QuadFactors:
     """Real quadratic factors of ``a4 s^4 + a3 s^3 + a2 s^2 + a1 s + a0``
     (real scalars, ``a4 != 0``). See the module docstring for the method.
 
@@ -271,7 +280,9 @@ def quartic_factors(a4, a3, a2, a1, a0, iters: int = 2) -> QuadFactors:
     al1, be1, al2, be2 = best
     for _ in range(iters):
         al1, be1, al2, be2, err = _newton_factors(al1, be1, al2, be2, err, cs, inv)
-    return QuadFactors(al1 * rho, be1 * rho**2, al2 * rho, be2 * rho**2)
+    # one fusion for the four factors (rtobjax.fusion): without it XLA's CPU
+    # backend recomputes the whole factorisation once per consumer
+    return QuadFactors(*fused((al1 * rho, be1 * rho**2, al2 * rho, be2 * rho**2)))
 
 
 def _residual(a1, b1, a2, b2, c3, c2, c1, c0):
@@ -351,7 +362,7 @@ def _newton_factors(a1, b1, a2, b2, err, cs, inv):
     )
 
 
-def quartic_roots(a4, a3, a2, a1, a0, iters: int = 2):
+def quartic_roots(a4, a3, a2, a1, a0, iters: int = 3):
     """The four roots of a real quartic as a (4,) complex array, sorted by
     descending real part (ties: ascending imaginary part)."""
     f = quartic_factors(a4, a3, a2, a1, a0, iters=iters)

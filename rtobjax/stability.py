@@ -44,6 +44,7 @@ from collections.abc import Mapping
 import jax
 import jax.numpy as jnp
 
+from .fusion import fused
 from .model import CharPoly, char_poly, char_poly_kp
 from .params import FIELDS, NONNEGATIVE_FIELDS, POSITIVE_FIELDS, Params, validate
 from .roots import cubic_real_roots, quadratic_roots, quartic_factors, quartic_roots
@@ -225,7 +226,7 @@ def analyze_point(p: Params) -> dict[str, jnp.ndarray]:
     f1, c1, stable, paper, margin = routh(c)
     P, Q = char_poly_kp(p)
     margin = jnp.minimum(margin, _coef_margin(P, Q, p.K_p))
-    f = quartic_factors(*c, iters=2)
+    f = quartic_factors(*c, iters=3)
     # per factor: spectral abscissa, min damping, modulus of the dominant root
     best_re, zeta, wn = -jnp.inf, jnp.inf, jnp.nan
     for al, be in ((f.al1, f.be1), (f.al2, f.be2)):
@@ -251,7 +252,8 @@ def analyze_point(p: Params) -> dict[str, jnp.ndarray]:
     }
     out = {k: (v & valid) if v.dtype == jnp.bool_ else jnp.where(valid, v, nan) for k, v in out.items()}
     out["valid"] = valid
-    return out
+    # one XLA fusion for all keys (rtobjax.fusion); a tuple keeps the key order
+    return dict(zip(out, fused(tuple(out.values())), strict=True))
 
 
 def _flat_params(params: Params):
@@ -267,7 +269,7 @@ def _analyze_flat(p: Params):
 
 @jax.jit
 def _poles_flat(p: Params):
-    return jax.vmap(lambda q: quartic_roots(*char_poly(q), iters=2))(p)
+    return jax.vmap(lambda q: quartic_roots(*char_poly(q), iters=3))(p)
 
 
 def analyze(params: Params) -> Mapping[str, jnp.ndarray]:

@@ -1,0 +1,50 @@
+"""One XLA fusion for several outputs: :func:`fused`.
+
+XLA's CPU backend has no multi-output loop fusion: when a jitted function
+returns (or a ``lax.scan`` body carries) K arrays computed from shared
+elementwise work, each output becomes its own fusion and the shared work is
+recomputed K times (measured: the quartic factorisation compiles to 6741 HLO
+ops with its 4 outputs against 1211 with 1, 2^20 points). A *variadic reduce*
+is the one CPU fusion with several results: its operands are emitted in one
+loop and share every producer. :func:`fused` routes a pytree of arrays through
+such a reduce, over a new axis of length 2 whose second entry is the
+reduction's identity, so the values come out unchanged (bitwise; NaN and inf
+included) and are computed once.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+__all__ = ["fused"]
+
+
+def _lowest(dtype):
+    if dtype == jnp.bool_:
+        return False
+    if jnp.issubdtype(dtype, jnp.floating):
+        return -jnp.inf
+    return jnp.iinfo(dtype).min
+
+
+def fused(tree):
+    """The leaves of ``tree`` (arrays of one shape, any dtypes), unchanged,
+    computed in a single XLA fusion (see the module docstring). Identity on
+    values; use it where several outputs share expensive elementwise work."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    if len(leaves) < 2:
+        return tree
+    leaves = [jnp.asarray(x) for x in leaves]
+    shape = jnp.broadcast_shapes(*(x.shape for x in leaves))
+    ops, inits = [], []
+    for x in leaves:
+        lo = jnp.asarray(_lowest(x.dtype), x.dtype)
+        x = jnp.broadcast_to(x, shape)
+        # concatenate, not a select: the fused emitter evaluates only the
+        # branch of the index it is at, so the pad costs nothing
+        ops.append(jnp.concatenate([x[None], jnp.broadcast_to(lo, (1,) + shape)]))
+        inits.append(lo)
+    out = lax.reduce(ops, inits, lambda a, b: tuple(lax.max(u, v) for u, v in zip(a, b, strict=True)), (0,))
+    return jax.tree_util.tree_unflatten(treedef, list(out))
