@@ -3,9 +3,10 @@
 A real quartic is split into two real quadratic factors
 ``(s^2 + al1 s + be1)(s^2 + al2 s + be2)``:
 
-1. scale ``s = rho t`` with ``rho`` the largest of ``|a_k/a_4|^(1/(4-k))`` (a
-   bound on the root moduli within a factor 2), so all intermediate values are
-   O(1) and float32 cannot overflow;
+1. scale ``s = rho t`` with ``rho`` the power of two just above the largest
+   of ``|a_k/a_4|^(1/(4-k))`` (a bound on the root moduli within a factor 2),
+   so all intermediate values are O(1), float32 cannot overflow, and the
+   scaling itself is exact;
 2. the classic closed form (Descartes/Ferrari): depress the quartic, take the
    largest real root of the resolvent cubic (always >= 0 for real
    coefficients; Cardano or the trigonometric form, Abramowitz & Stegun 3.8.2),
@@ -41,7 +42,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .fusion import fused
 
@@ -49,6 +52,7 @@ __all__ = [
     "QuadFactors",
     "cubic_max_real_root",
     "cubic_real_roots",
+    "pow2",
     "quadratic_roots",
     "quartic_factors",
     "quartic_roots",
@@ -80,6 +84,49 @@ def _cbrt(x):
     return jnp.where(x < 0, -y, y)
 
 
+def _cos_acos_third_coefficients(deg: int = 18) -> tuple[float, ...]:
+    # Chebyshev interpolant, at the Chebyshev points, of t(u) = cos(2/3 arccos u)
+    # on u in [0, 1] (mapped to x = 2u - 1). t(u) is analytic on [0, 1], its
+    # nearest singularity the branch point u = -1 (x = -3), so the coefficients
+    # fall like (3 + sqrt 8)^-k: degree 18 reaches ~1e-15 (tests/test_roots.py)
+    n = deg + 1
+    x = np.cos(np.pi * (np.arange(n) + 0.5) / n)
+    c = np.polynomial.chebyshev.chebfit(x, np.cos(np.arccos(0.5 * (x + 1.0)) * (2.0 / 3.0)), deg)
+    return tuple(float(v) for v in c)
+
+
+_COS_ACOS_THIRD = _cos_acos_third_coefficients()
+
+
+def _cos_acos_third(c):
+    """``cos(arccos(c) / 3)`` for ``c`` in [-1, 1] (the trigonometric form of
+    the cubic, A&S 3.8.2) in vectorisable arithmetic: with ``c = cos(phi)``,
+    ``u = sqrt((1 + c)/2) = cos(phi/2)`` and the value is ``cos(2/3 arccos
+    u)``, a smooth function of ``u`` evaluated by its Chebyshev series
+    (Clenshaw). Absolute error ~1e-15; the roots built from it are Newton-
+    polished afterwards. ``jnp.arccos`` and ``jnp.cos`` are scalar libm calls
+    on XLA CPU: the pair cost 10.8 ns per point against ~1 ns for this."""
+    u = jnp.sqrt(jnp.maximum(0.5 * (1.0 + c), 0.0))
+    x = 2.0 * u - 1.0
+    b1, b2 = 0.0, 0.0
+    for a in reversed(_COS_ACOS_THIRD[1:]):
+        b1, b2 = a + 2.0 * x * b1 - b2, b1
+    return _COS_ACOS_THIRD[0] + x * b1 - b2
+
+
+def pow2(k, dtype=jnp.float64):
+    """``2.0**k`` in ``dtype`` (float32 or float64) for integer arrays ``k``,
+    clipped to the normal range (float64: [-1022, 1023]), built from the
+    exponent bits: exact, and ~10x cheaper than ``jnp.ldexp`` (3.7 ns per
+    point on 2 cores), which also handles subnormals."""
+    if jnp.dtype(dtype) == jnp.float32:
+        itype, bias, mant = jnp.int32, 127, 23
+    else:
+        itype, bias, mant = jnp.int64, 1023, 52
+    k = jnp.clip(jnp.asarray(k).astype(itype), 1 - bias, bias)
+    return jax.lax.bitcast_convert_type((k + bias) << mant, dtype)
+
+
 def _safe_div(a, b):
     ok = b != 0
     return jnp.where(ok, a / jnp.where(ok, b, 1.0), 0.0)
@@ -98,7 +145,7 @@ def cubic_max_real_root(a, b, c):
     # three real roots: trigonometric form, k = 0 is the largest
     m = jnp.sqrt(jnp.maximum(-P / 3.0, 0.0))
     cos_arg = jnp.clip(_safe_div(-Q / 2.0, m**3), -1.0, 1.0)
-    x3 = 2.0 * m * jnp.cos(jnp.arccos(cos_arg) / 3.0)
+    x3 = 2.0 * m * _cos_acos_third(cos_arg)
     z = jnp.where(disc > 0, x1, x3) - a / 3.0
     f = ((z + a) * z + b) * z + c
     df = (3.0 * z + 2.0 * a) * z + b
@@ -147,7 +194,7 @@ def cubic_real_roots(a, b, c, d, newton: int = 2):
     U = -jnp.where(Q >= 0, 1.0, -1.0) * _cbrt(jnp.abs(Q) / 2.0 + sq)
     x1 = U - _safe_div(P, 3.0 * U)
     m = jnp.sqrt(jnp.maximum(-P / 3.0, 0.0))
-    ct = jnp.cos(jnp.arccos(jnp.clip(_safe_div(-Q / 2.0, m**3), -1.0, 1.0)) / 3.0)
+    ct = _cos_acos_third(jnp.clip(_safe_div(-Q / 2.0, m**3), -1.0, 1.0))
     st = jnp.sqrt(jnp.maximum(1.0 - ct * ct, 0.0))
     h = 0.8660254037844386 * st  # sqrt(3)/2 sin(t): cos(t -+ 2 pi/3) = -cos(t)/2 +- that
     sh = A / 3.0
@@ -158,7 +205,7 @@ def cubic_real_roots(a, b, c, d, newton: int = 2):
     t_dom = jnp.where(jnp.abs(t_hi) >= jnp.abs(t_lo), t_hi, t_lo)
     r = polish(jnp.where(three, t_dom, x1 - sh))
     # deflation a (k - r)(k^2 + e k + f)
-    back = (r != 0) & (jnp.abs(r) >= _cbrt(jnp.abs(C)))
+    back = (r != 0) & (jnp.abs(r) * r * r >= jnp.abs(C))  # |r| >= |C|^(1/3), no cube root
     r_ = jnp.where(r != 0, r, 1.0)
     f_b = -C / r_
     e_b = (f_b - B) / r_
@@ -253,13 +300,22 @@ def quartic_factors(a4, a3, a2, a1, a0, iters: int = 3) -> QuadFactors:
     the reverse the failure rate on quartics whose roots span 1e-3..1e6 (both
     half planes) drops from ~5 % to 0 in 3000 (``tests/test_roots.py``).
     """
-    b3, b2, b1, b0 = a3 / a4, a2 / a4, a1 / a4, a0 / a4
-    rho = jnp.maximum(
+    ia4 = 1.0 / a4
+    b3, b2, b1, b0 = a3 * ia4, a2 * ia4, a1 * ia4, a0 * ia4
+    # rho: the power of two just above max(|b3|, |b2|^(1/2), |b1|^(1/3),
+    # |b0|^(1/4)) (|b1|^(1/3) rounded up to a power of two from its exponent:
+    # no cube root), so the scaling below is exact
+    dt = b1.dtype
+    _, e1 = jnp.frexp(jnp.abs(b1))
+    r1 = pow2(-((-e1) // 3), dt)
+    bound = jnp.maximum(
         jnp.maximum(jnp.abs(b3), jnp.sqrt(jnp.abs(b2))),
-        jnp.maximum(_cbrt(jnp.abs(b1)), jnp.sqrt(jnp.sqrt(jnp.abs(b0)))),
+        jnp.maximum(jnp.where(b1 != 0, r1, 0.0), jnp.sqrt(jnp.sqrt(jnp.abs(b0)))),
     )
-    rho = jnp.where(rho > 0, rho, 1.0)
-    cs = (b3 / rho, b2 / rho**2, b1 / rho**3, b0 / rho**4)
+    _, e = jnp.frexp(bound)
+    rho, inv = pow2(e, dt), pow2(-e, dt)
+    inv2 = inv * inv
+    cs = (b3 * inv, b2 * inv2, b1 * inv2 * inv, b0 * inv2 * inv2)
     c3, c2, c1, c0 = cs
     cands = _refits(*_closed_form(*cs), cs)
     # reverse: roots 1/t, monic after dividing by c0 (c0 = 0 leaves garbage
@@ -282,7 +338,8 @@ def quartic_factors(a4, a3, a2, a1, a0, iters: int = 3) -> QuadFactors:
         al1, be1, al2, be2, err = _newton_factors(al1, be1, al2, be2, err, cs, inv)
     # one fusion for the four factors (rtobjax.fusion): without it XLA's CPU
     # backend recomputes the whole factorisation once per consumer
-    return QuadFactors(*fused((al1 * rho, be1 * rho**2, al2 * rho, be2 * rho**2)))
+    rho2 = rho * rho
+    return QuadFactors(*fused((al1 * rho, be1 * rho2, al2 * rho, be2 * rho2)))
 
 
 def _residual(a1, b1, a2, b2, c3, c2, c1, c0):

@@ -47,7 +47,7 @@ import jax.numpy as jnp
 from .fusion import fused
 from .model import CharPoly, char_poly, char_poly_kp
 from .params import FIELDS, NONNEGATIVE_FIELDS, POSITIVE_FIELDS, Params, validate
-from .roots import cubic_real_roots, quadratic_roots, quartic_factors, quartic_roots
+from .roots import cubic_real_roots, pow2, quadratic_roots, quartic_factors, quartic_roots
 
 __all__ = [
     "MARGINAL_RTOL",
@@ -186,11 +186,14 @@ def max_stable_K_p(p: Params):
     for lo_k, hi_k in zip(lo, hi, strict=True):
         mid = jnp.where(jnp.isfinite(hi_k), 0.5 * (lo_k + hi_k), 2.0 * lo_k + 1.0)
         # the verdict is invariant under positive scaling of the polynomial:
-        # divide by max(1, mid) so that Delta3 (cubic in K_p) cannot overflow
-        # at a representative far out (breakpoints near -p_k/q_k with tiny q_k)
-        s = jnp.where(mid > 1.0, mid, 1.0)
-        t = mid / s
-        st = routh(CharPoly(*(pk / s + t * qk for pk, qk in zip(P, Q, strict=True))))[2]
+        # scale by 2^-e ~ 1/max(1, mid) so that Delta3 (cubic in K_p) cannot
+        # overflow at a representative far out (breakpoints near -p_k/q_k with
+        # tiny q_k); a power of two makes the scaling exact and division-free
+        _, e = jnp.frexp(mid)
+        inv = pow2(-e, mid.dtype)  # mid * inv in [0.5, 1) for mid > 1 (finite)
+        inv = jnp.where(mid > 1.0, inv, 1.0)
+        t = mid * inv
+        st = routh(CharPoly(*(pk * inv + t * qk for pk, qk in zip(P, Q, strict=True))))[2]
         st = st & jnp.isfinite(mid)
         # intervals come in increasing order: a later stable one overrides
         last = jnp.where(st, hi_k, last)

@@ -156,3 +156,28 @@ def test_cubic_real_roots_wide_span_vs_numpy():
         g = np.sort(got[k][np.isfinite(got[k])])
         assert g.shape == want.shape, k
         np.testing.assert_allclose(g, want, rtol=1e-9)
+
+
+def test_vectorisable_elementary_functions():
+    # the libm-free replacements used by the solvers (rtobjax.roots)
+    from rtobjax.roots import _cbrt, _cos_acos_third, pow2
+
+    rng = np.random.default_rng(5)
+    x = 10.0 ** rng.uniform(-300, 300, 20000) * rng.choice([-1.0, 1.0], 20000)
+    x = np.concatenate([x, [0.0, np.inf, -np.inf, 1.0, -8.0, 27.0]])
+    got = np.asarray(_cbrt(jnp.asarray(x)))
+    ref = np.cbrt(x)
+    fin = np.isfinite(ref) & (ref != 0)
+    assert np.max(np.abs(got[fin] / ref[fin] - 1.0)) < 4e-16
+    assert got[-6] == 0.0 and got[-5] == np.inf and got[-4] == -np.inf
+    c = np.concatenate(
+        [np.linspace(-1, 1, 20001), -1 + np.geomspace(1e-16, 1e-2, 500), 1 - np.geomspace(1e-16, 1e-2, 500)]
+    )
+    err = np.abs(np.asarray(_cos_acos_third(jnp.asarray(c))) - np.cos(np.arccos(c) / 3.0))
+    assert np.max(err) < 3e-15
+    k = np.arange(-1022, 1024)
+    assert np.array_equal(np.asarray(pow2(jnp.asarray(k))), 2.0 ** k.astype(float))
+    k32 = np.arange(-126, 128)
+    assert np.array_equal(
+        np.asarray(pow2(jnp.asarray(k32), jnp.float32)), (2.0 ** k32.astype(float)).astype(np.float32)
+    )

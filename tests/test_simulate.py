@@ -136,3 +136,19 @@ def test_bad_input():
         simulate(r.Params(), n_steps=3)
     with pytest.raises(InputError, match="decimate"):
         simulate(r.Params(), n_steps=100, decimate=0)
+
+
+@pytest.mark.parametrize("kw", [{}, {"T_s": 1e-3}])
+def test_worker_threads_do_not_change_results(kw):
+    # blocks run on one thread per core; results must not depend on it, nor on
+    # the block size (the kernels are elementwise over points)
+    rng = np.random.default_rng(4)
+    p = r.Params.preset("medium", K_p=rng.uniform(50.0, 1000.0, 300), g_d=rng.uniform(100.0, 1000.0, 300))
+    one = time_metrics(p, t_end=0.2, n_steps=200, workers=1, block=64, **kw)
+    two = time_metrics(p, t_end=0.2, n_steps=200, workers=2, block=64, **kw)
+    big = time_metrics(p, t_end=0.2, n_steps=200, workers=2, **kw)
+    for k in one:
+        np.testing.assert_array_equal(one[k], two[k], err_msg=k)
+        np.testing.assert_array_equal(one[k], big[k], err_msg=k)
+    with pytest.raises(InputError, match="workers"):
+        time_metrics(p, t_end=0.2, n_steps=200, workers=0)
