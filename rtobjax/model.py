@@ -32,7 +32,7 @@ import jax.numpy as jnp
 
 from .params import Params
 
-__all__ = ["CharPoly", "char_poly", "char_poly_kp", "numerator", "state_space"]
+__all__ = ["CharPoly", "char_poly", "char_poly_kp", "char_poly_scaled", "numerator", "state_space"]
 
 
 class CharPoly(NamedTuple):
@@ -84,6 +84,29 @@ def char_poly(p: Params) -> CharPoly:
     """Closed-loop characteristic polynomial; the paper's eq. (4)/(5) denominator."""
     P, Q = char_poly_kp(p)
     return CharPoly(*(pk + p.K_p * qk for pk, qk in zip(P, Q)))
+
+
+def char_poly_scaled(p: Params) -> CharPoly:
+    """``K_tn`` times :func:`char_poly`, written without a division.
+
+    ``kappa K_tn = K_t``, so every coefficient is a sum of products of the
+    parameters; its roots (and with ``K_tn > 0`` its Routh-Hurwitz verdict)
+    are those of :func:`char_poly`. The division ``K_t / K_tn`` was a quarter
+    of the cost of the verdict-only fast path (:func:`rtobjax.routh_stable`).
+    With nominal equal to actual (``J_n = J``, ``K_tn = K_t``, ``B_n = B``)
+    the mismatch terms ``J K_tn - K_t J_n`` are exactly 0 as in
+    :func:`char_poly`."""
+    Kt, Ktn = p.K_t, p.K_tn
+    dJ = p.J * Ktn - Kt * p.J_n  # K_tn dJ
+    dB = p.B * Ktn - Kt * p.B_n  # K_tn dB
+    w = p.J_n * p.g_r * p.K_p
+    return CharPoly(
+        a4=p.J * Ktn + jnp.zeros_like(w),
+        a3=(p.B + p.J * p.g_r) * Ktn + Kt * p.J_n * p.g_d + w * dJ,
+        a2=(p.B * p.g_r + p.K_env) * Ktn + Kt * p.J_n * p.g_d * p.g_r + w * (dB + p.g_d * dJ),
+        a1=p.K_env * p.g_r * Ktn + w * (p.g_d * dB + p.K_env * Ktn),
+        a0=w * p.g_d * p.K_env * Ktn,
+    )
 
 
 def numerator(p: Params) -> tuple[jnp.ndarray, ...]:

@@ -45,7 +45,7 @@ import jax
 import jax.numpy as jnp
 
 from .fusion import fused
-from .model import CharPoly, char_poly, char_poly_kp
+from .model import CharPoly, char_poly, char_poly_kp, char_poly_scaled
 from .params import FIELDS, NONNEGATIVE_FIELDS, POSITIVE_FIELDS, Params, validate
 from .roots import cubic_real_roots, pow2, quadratic_roots, quartic_factors, quartic_roots
 
@@ -110,8 +110,11 @@ def routh(c: CharPoly):
 
 
 def routh_stable(p: Params):
-    """The full Routh-Hurwitz verdict alone (bool, parameters' shape); the fast path."""
-    return routh(char_poly(p))[2]
+    """The full Routh-Hurwitz verdict alone (bool, parameters' shape); the fast
+    path: on :func:`rtobjax.model.char_poly_scaled` (division-free, ``K_tn``
+    times the polynomial), so away from the marginal band it equals
+    ``analyze(p)["stable"]``; no validation (needs ``K_tn > 0``)."""
+    return routh(char_poly_scaled(p))[2]
 
 
 def _coef_margin(P: CharPoly, Q: CharPoly, K_p):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from helpers import RTOL_ROOT, log_uniform, rel_root_error
 
-from rtobjax import Params, analyze, analyze_point, char_poly, max_stable_K_p, poles, routh, state_space
-from rtobjax.model import CharPoly, numerator
+from rtobjax import Params, analyze, analyze_point, char_poly, max_stable_K_p, poles, routh, routh_stable, state_space
+from rtobjax.model import CharPoly, char_poly_scaled, numerator
 
 _ss = jax.jit(jax.vmap(lambda q: state_space(q)[0]))
 
@@ -50,6 +50,9 @@ def test_stable_agrees_with_numpy_eigenvalues_1e5():
     dis = (st != st_np) & ~marg
     assert dis.sum() == 0, np.flatnonzero(dis)[:10]
     assert marg.mean() < 1e-3
+    # the division-free fast path (K_tn times the polynomial) agrees as well
+    fast = np.asarray(jax.jit(routh_stable)(Params(*(jnp.asarray(v) for v in p))))
+    assert ((fast != st_np) & ~marg).sum() == 0
 
 
 def test_poles_match_numpy_eigenvalues():
@@ -187,6 +190,22 @@ def test_routh_matches_hurwitz_definition():
     assert float(f1) == pytest.approx((10 * 35 - 50) / 10)
     assert float(c1) == pytest.approx((30 * 50 - 10 * 24) / 30)
     assert bool(st) and bool(paper)
+
+
+def test_char_poly_scaled_is_K_tn_times_char_poly():
+    p = wide_points(20_000, seed=31)
+    a = char_poly(p)
+    b = char_poly_scaled(p)
+    K_tn = np.asarray(p.K_tn)
+    for k, (x, y) in enumerate(zip(a, b, strict=True)):
+        x, y = np.asarray(x) * K_tn, np.asarray(y)
+        # the mismatch ratios here are 0.1..10, so J - kappa J_n does not cancel
+        # to a few digits and the two roundings agree to ~1e-15 relative
+        assert np.all(np.abs(x - y) <= 1e-12 * np.maximum(np.abs(x), np.abs(y)) + 1e-300), k
+    # nominal = actual: the mismatch terms vanish exactly in both forms
+    q = Params.preset("hard", K_p=np.geomspace(1.0, 1e3, 5))
+    for x, y in zip(char_poly(q), char_poly_scaled(q), strict=True):
+        np.testing.assert_allclose(np.asarray(y), np.asarray(x) * q.K_tn, rtol=1e-14)
 
 
 # ---- bad input ---------------------------------------------------------------------

@@ -75,6 +75,12 @@ def run(quick: bool = False) -> str:
     t = _best(lambda: f(pr).block_until_ready(), reps)
     rows.append(("`rtobjax.routh_stable`, all 10 fields (N,) arrays", n_rh, t))
 
+    # memory roofline of the array case: reading the 10 float64 fields (80 B
+    # per point) and writing one byte, with no arithmetic to speak of
+    roof = jax.jit(lambda q: sum(q) > 0.0)
+    t = _best(lambda: roof(pr).block_until_ready(), reps)
+    rows.append(("memory roofline: read the 10 fields, write 1 byte (`sum(fields) > 0`)", n_rh, t))
+
     # the shape of a real sweep: a g_d x g_r grid, the other fields scalars, so
     # XLA reads two small vectors and the run is compute-bound, not memory-bound
     from ..params import Params
@@ -105,7 +111,7 @@ def run(quick: bool = False) -> str:
     except ImportError:
         rows.append(("python-control (not installed)", 0, np.nan))
 
-    ref = n_np / rows[3][2]
+    ref = n_np / next(t for name, _, t in rows if name.startswith("numpy"))
     out = [
         "## core: stability throughput" + (" (--quick: not representative)" if quick else ""),
         "",
