@@ -80,7 +80,9 @@ def create(path: str, spec, layout, kinds: Mapping[str, str]) -> h5py.File:
         d.attrs["units"] = UNITS.get(name, "")
         d.attrs["long_name"] = name
     for key, dtype in spec.outputs().items():
-        d = f.create_dataset(key, shape=spec.shape, dtype=dtype, chunks=layout.chunk_shape, **COMPRESSION)
+        mode = getattr(spec, "compression", "all")
+        filters = COMPRESSION if mode == "all" or (mode == "bools" and kinds[key] == "bool") else {}
+        d = f.create_dataset(key, shape=spec.shape, dtype=dtype, chunks=layout.chunk_shape, **filters)
         for i, name in enumerate(spec.axes):
             d.dims[i].attach_scale(f[name])
         d.attrs["long_name"] = _LONG_NAMES.get(key, key)
@@ -105,6 +107,7 @@ def create(path: str, spec, layout, kinds: Mapping[str, str]) -> h5py.File:
         a[k] = v
     a["chunk_shape"] = json.dumps(list(layout.chunk_shape))
     a["compute_dtype"] = spec.compute_dtype
+    a["compression"] = getattr(spec, "compression", "all")
     chk = getattr(spec, "float32_check", None)
     if chk is not None:
         a["float32_check_points"] = chk["points"]

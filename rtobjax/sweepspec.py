@@ -8,6 +8,7 @@ metrics = ["stability"]             # metric groups (rtobjax.groups), default ["
 chunk_size = 262144                 # points per kernel call (upper bound), default 2**18
 dtype = "float64"                   # storage dtype of float metrics: float64 | float32
 compute_dtype = "float64"           # arithmetic: float64 | float32 (GPUs; validated, see engine)
+compression = "all"                 # gzip 1 + shuffle on: all | bools (float metrics raw) | none
 
 [params]
 preset = "soft"                      # optional: fills K_env and B (Table II)
@@ -55,6 +56,11 @@ __all__ = ["SweepSpec", "load_sweep", "parse_sweep", "DEFAULT_CHUNK"]
 
 DEFAULT_CHUNK = 1 << 18
 _DTYPES = ("float64", "float32")
+#: ``[sweep] compression``: which metric datasets get gzip 1 + shuffle. Float
+#: metrics compress to only ~70-78 % at ~50-70 MB/s per core (gzip is the
+#: bottleneck of a stability sweep), booleans to ~1 % at 300-800 MB/s, so
+#: "bools" trades file size for write speed (BENCHMARKS.md).
+COMPRESSIONS = ("all", "bools", "none")
 
 
 @dataclass
@@ -76,6 +82,8 @@ class SweepSpec:
     dtype: str = "float64"
     compute_dtype: str = "float64"
     float32_tolerance: float = 1e-3
+    #: which metric datasets get gzip 1 + shuffle: all | bools | none
+    compression: str = "all"
     #: set by the engine for float32 sweeps: the float64 validation's result
     float32_check: dict | None = None
     #: ``[trajectories]``: grid indices of points whose step responses are stored
@@ -145,6 +153,7 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
     if not isinstance(sw, dict):
         err("sweep", "must be a table")
     allowed = {"name", "description", "metrics", "chunk_size", "dtype", "compute_dtype", "float32_tolerance"}
+    allowed |= {"compression"}
     for key in sw:
         if key not in allowed:
             err(f"sweep.{key}", f"unknown field (expected one of {', '.join(sorted(allowed))})")
@@ -177,6 +186,9 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
     tol = sw.get("float32_tolerance", 1e-3)
     if not _num(tol) or not (0 <= tol <= 1):
         err("sweep.float32_tolerance", f"must be a number in [0, 1], got {tol!r}")
+    compression = sw.get("compression", "all")
+    if compression not in COMPRESSIONS:
+        err("sweep.compression", f"must be one of {', '.join(COMPRESSIONS)}, got {compression!r}")
 
     params = doc.get("params", {})
     if not isinstance(params, dict):
@@ -299,6 +311,7 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
         dtype=dtype,
         compute_dtype=compute_dtype,
         float32_tolerance=float(tol),
+        compression=compression,
         options=options,
         preset=preset,
         description=desc,

@@ -126,6 +126,7 @@ BAD = [
     ('[sweep]\nmetrics = ["stability", "colour"]\n[params]\ng_d = [1, 2]\n', "sweep.metrics", "colour"),
     ("[sweep]\nchunk_size = 0\n[params]\ng_d = [1, 2]\n", "sweep.chunk_size", ">= 1"),
     ('[sweep]\ndtype = "float16"\n[params]\ng_d = [1, 2]\n', "sweep.dtype", "float64"),
+    ('[sweep]\ncompression = "zstd"\n[params]\ng_d = [1, 2]\n', "sweep.compression", "bools"),
     ("[params]\ng_d = [1, 2\n", "malformed TOML", ""),
     ("[params]\nK_p = 3\n", "params", "nothing is swept"),
     ("[sweeps]\n[params]\ng_d = [1, 2]\n", "sweeps", "unknown table"),

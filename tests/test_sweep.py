@@ -142,3 +142,20 @@ def test_J_n_follows_swept_J_point_by_point():
             ref = rtobjax.analyze(rtobjax.Params(J=J, J_n=J, g_d=g))
             assert out["stable"][i, k] == bool(ref["stable"])
             assert out["minimum_phase"][i, k]  # J_n == J exactly: no inertia mismatch
+
+
+def test_compression_modes_change_filters_not_values(tmp_path):
+    # gzip + shuffle is lossless: every mode stores the same values
+    files = {}
+    for mode in ("all", "bools", "none"):
+        line = f'metrics = ["stability"]\ncompression = "{mode}"'
+        text = SMALL.format(chunk=50).replace('metrics = ["stability"]', line)
+        files[mode] = rtobjax.sweep(parse_sweep(text, source="small.toml"), tmp_path / f"{mode}.h5")
+    with h5py.File(files["all"]) as a, h5py.File(files["bools"]) as b, h5py.File(files["none"]) as c:
+        assert b.attrs["compression"] == "bools" and a.attrs["compression"] == "all"
+        for k in ("f1", "stable", "max_stable_K_p", "valid"):
+            want = "gzip" if k in ("stable", "valid") else None
+            assert a[k].compression == "gzip" and b[k].compression == want and c[k].compression is None, k
+            assert a[k].shuffle and b[k].shuffle == (want is not None)
+            np.testing.assert_array_equal(a[k][...], b[k][...])
+            np.testing.assert_array_equal(a[k][...], c[k][...])

@@ -127,7 +127,11 @@ def run(quick: bool = False) -> str:
         sp = Path(d) / "stability.toml"
         sp.write_text(st_text)
         st_res = _cli_sweep(sp, Path(d) / "atlas.h5")
+        # the same with gzip on the booleans only (float metrics raw)
+        sp.write_text(st_text.replace('metrics = ["stability"]', 'metrics = ["stability"]\ncompression = "bools"'))
+        bo_res = _cli_sweep(sp, Path(d) / "bools.h5")
     st_pps = st_spec.size / st_res["wall"]
+    bo_pps = st_spec.size / bo_res["wall"]
     n = spec.size
     pps = n / res["wall"]
     lines = [
@@ -159,6 +163,13 @@ def run(quick: bool = False) -> str:
         f"{st_res['steady'] / 1e6:.2f} M points/s ({st_bare / st_res['steady']:.2f}x below bare) |",
         f"| peak resident memory | {st_res['peak_mb']:.0f} MB |",
         f"| atlas size on disk (uncompressed {st_res['raw_mb']:.0f} MB) | {st_res['size_mb']:.0f} MB |",
+        f'| with `compression = "bools"`: wall time | {bo_res["wall"]:.1f} s |',
+        f'| with `compression = "bools"`: points/s end to end | {bo_pps / 1e6:.2f} M points/s '
+        f"({st_bare / bo_pps:.2f}x below bare) |",
+        f'| with `compression = "bools"`: points/s after the first chunk | '
+        f"{bo_res['steady'] / 1e6:.2f} M points/s ({st_bare / bo_res['steady']:.2f}x below bare) |",
+        f'| with `compression = "bools"`: atlas size, peak memory | {bo_res["size_mb"]:.0f} MB, '
+        f"{bo_res['peak_mb']:.0f} MB |",
         "",
         "HDF5 filters on the same data (size, write time):",
         "",
