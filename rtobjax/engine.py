@@ -30,12 +30,57 @@ from .layout import Layout, plan
 from .params import FIELDS, Params
 from .sweepspec import SweepSpec
 
-__all__ = ["make_kernel", "iter_chunks", "evaluate", "layout_for", "check_float32", "require_float32_ok"]
+__all__ = [
+    "make_kernel",
+    "iter_chunks",
+    "evaluate",
+    "layout_for",
+    "default_workers",
+    "check_float32",
+    "require_float32_ok",
+]
+
+
+#: points per sub-block of a time-group tile (the scan's working set stays in cache)
+TIME_BLOCK = 4096
+#: groups whose per-point work is a lax.scan, which XLA runs on one thread
+SCAN_GROUPS = ("time", "time_digital")
+
+
+def scan_bound(spec: SweepSpec) -> bool:
+    """Whether the sweep's cost is a time-domain scan (one XLA thread per call)."""
+    return any(g in SCAN_GROUPS for g in spec.groups)
+
+
+def default_workers(spec: SweepSpec, devices=None) -> int:
+    """Threads :func:`iter_chunks` computes chunks on: one per core for
+    scan-bound sweeps on a single CPU device (XLA runs a scan on one thread;
+    two concurrent scans measured 2x), else 1 (XLA already spreads the
+    elementwise kernels over the cores, and several devices are sharded)."""
+    devices = list(devices if devices is not None else jax.local_devices())
+    if len(devices) != 1 or devices[0].platform != "cpu" or not scan_bound(spec):
+        return 1
+    from .simulate import default_workers as cores
+
+    return cores()
+
+
+#: chunk-size cap of scan-bound sweeps: chunks of a few sub-blocks keep every
+#: worker thread busy (a time-domain chunk of 16384 points x 2000 steps is
+#: still ~0.3 s of work, so the per-chunk overhead stays negligible)
+TIME_CHUNK = 4 * TIME_BLOCK
+
+
+def chunk_points(spec: SweepSpec) -> int:
+    """Points per chunk: ``chunk_size`` (an upper bound), at most
+    :data:`TIME_CHUNK` for scan-bound sweeps."""
+    return min(spec.chunk_size, TIME_CHUNK) if scan_bound(spec) else spec.chunk_size
 
 
 def layout_for(spec: SweepSpec, devices=None) -> Layout:
+    """The tiling of ``spec`` over ``devices`` (default: the local devices)."""
     devices = devices if devices is not None else jax.local_devices()
-    return plan(spec.shape, spec.chunk_size, len(devices))
+    return plan(spec.shape, chunk_points(spec), len(devices))
 
 
 def _point_fn(spec: SweepSpec):
@@ -84,6 +129,9 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
     fixed_vals = jnp.asarray([fixed[n] for n in fixed_names], dtype=jnp.float64)
     dtypes = spec.outputs()
     point = _point_fn(spec)
+    sub = math.gcd(size, TIME_BLOCK) if scan_bound(spec) and len(devices) == 1 else None
+    if sub is not None and (sub < 256 or sub == size):
+        sub = None
     cdtype = jnp.dtype(spec.compute_dtype)
     sharding = None
     if len(devices) > 1:
@@ -114,7 +162,13 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
         if sharding is not None:
             values = {n: jax.lax.with_sharding_constraint(v, sharding) for n, v in values.items()}
         values = {n: v.astype(cdtype) for n, v in values.items()}
-        out = jax.vmap(point)(values)
+        if sub is not None:
+            # time groups: a lax.scan over a whole tile is cache-bound; run it
+            # over cache-sized sub-blocks (as rtobjax.simulate.time_metrics)
+            blocks = jax.lax.map(jax.vmap(point), {n: v.reshape(size // sub, sub) for n, v in values.items()})
+            out = {m: v.reshape(-1) for m, v in blocks.items()}
+        else:
+            out = jax.vmap(point)(values)
         return {m: out[m].astype(dtypes[m]) for m in dtypes}
 
     jitted = jax.jit(kernel)
@@ -142,9 +196,16 @@ def iter_chunks(
     devices=None,
 ) -> Iterator[tuple[int, int, int, dict[str, np.ndarray]]]:
     """Yield ``(chunk, flat_start, count, {metric: (count,) numpy array})`` for
-    the given chunk numbers, one chunk computing ahead of the one yielded."""
+    the given chunk numbers, in order, one chunk computing ahead of the one
+    yielded; with :func:`default_workers` > 1, that many threads compute
+    chunks concurrently (results do not depend on it: the kernels are
+    elementwise over points)."""
     layout = layout or layout_for(spec, devices)
     kernel = make_kernel(spec, layout, devices)
+    workers = default_workers(spec, devices)
+    if workers > 1:
+        yield from _threaded(kernel, layout, chunks, workers)
+        return
     pending = None
     for c in chunks:
         start, count, _ = layout.chunk(c)
@@ -154,6 +215,28 @@ def iter_chunks(
         pending = (c, start, count, fut)
     if pending is not None:
         yield _materialize(*pending)
+
+
+def _threaded(kernel, layout, chunks, workers):
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    def job(c):
+        start, count, _ = layout.chunk(c)
+        return _materialize(c, start, count, kernel(c))
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        futs: deque = deque()
+        try:
+            for c in chunks:
+                futs.append(pool.submit(job, c))
+                if len(futs) > workers:
+                    yield futs.popleft().result()
+            while futs:
+                yield futs.popleft().result()
+        finally:  # the consumer stopped early (error, interrupt): drop what is queued
+            for f in futs:
+                f.cancel()
 
 
 def _materialize(c, start, count, fut):

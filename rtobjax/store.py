@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from . import atlas as _atlas
-from .engine import _kinds, iter_chunks, layout_for, require_float32_ok
+from .engine import _kinds, chunk_points, iter_chunks, layout_for, require_float32_ok
 from .errors import InputError
 from .layout import plan
 from .sweepspec import SweepSpec, load_sweep
@@ -296,7 +296,7 @@ def merge_parts(parts: list[str | Path], out: str | Path, *, force: bool = False
     if missing:
         raise InputError(f"merge: part of process {missing[0]} of {n} is missing; nothing merged")
     spec = parse_sweep_meta(m0)
-    layout = plan(spec.shape, spec.chunk_size, 1)
+    layout = plan(spec.shape, chunk_points(spec), 1)
     dtypes = spec.outputs()
     journals = [_Journal(p, spec, layout, dtypes, create=False, tag=m["tag"]) for p, m in metas]
     try:

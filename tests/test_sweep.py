@@ -159,3 +159,48 @@ def test_compression_modes_change_filters_not_values(tmp_path):
             assert a[k].shuffle and b[k].shuffle == (want is not None)
             np.testing.assert_array_equal(a[k][...], b[k][...])
             np.testing.assert_array_equal(a[k][...], c[k][...])
+
+
+TIME_SWEEP = """
+[sweep]
+name = "time-small"
+metrics = ["time"]
+chunk_size = {chunk}
+[params]
+preset = "medium"
+K_p = {{ linspace = [50, 1000, 9] }}
+g_d = {{ geomspace = [100, 1000, 1024] }}
+[options.time]
+t_end = 0.2
+n_steps = 200
+"""
+
+
+@pytest.mark.parametrize("chunk", [64, 100000])
+def test_time_group_threads_and_blocks_match_time_metrics(chunk, monkeypatch):
+    # the engine runs scan-bound sweeps on one thread per core and in
+    # sub-blocks; neither may change a value, and the values must equal
+    # time_metrics (a separate code path) at every grid point
+    import rtobjax.engine as eng
+    from rtobjax.simulate import time_metrics
+
+    spec = parse_sweep(TIME_SWEEP.format(chunk=chunk), source="t.toml")
+    lay = eng.layout_for(spec)
+    # chunk 64: many chunks for the threads; 100000: capped to one 9216-point
+    # chunk, evaluated in 1024-point sub-blocks
+    assert lay.n_chunks > 100 if chunk == 64 else (lay.n_chunks == 1 and lay.kernel_size == 9216)
+    outs = {}
+    for w in (1, 2):
+        monkeypatch.setattr(eng, "default_workers", lambda spec, devices=None, w=w: w)
+        outs[w] = rtobjax.evaluate(spec)
+    K, G = np.meshgrid(spec.axes["K_p"], spec.axes["g_d"], indexing="ij")
+    ref = time_metrics(rtobjax.Params.preset("medium", K_p=K, g_d=G), t_end=0.2, n_steps=200)
+    # the two programs round differently (~1 ulp in tau_ext_hat), so: metrics
+    # that cancel against yfinal get an absolute tolerance in their unit, and
+    # a threshold time may move by one sample where a sample ties a threshold
+    dt = 0.2 / 200
+    atol = {"overshoot": 1e-9, "undershoot": 1e-9, "steady_state_error": 1e-12, "iae": 1e-12}
+    atol.update(dict.fromkeys(("rise_time", "settling_time", "peak_time"), dt * 1.000001))
+    for k, v in outs[1].items():
+        np.testing.assert_array_equal(v, outs[2][k], err_msg=k)
+        np.testing.assert_allclose(v, ref[k], rtol=1e-9, atol=atol.get(k, 0.0), equal_nan=True, err_msg=k)
