@@ -30,9 +30,12 @@ random points (mismatch included; ``/tmp`` script, not a test): in float32
 the Routh quantities agree (``stable``, ``stable_paper``, ``minimum_phase``:
 0 disagreements; ``f1``, ``routh_c1``: relative error ~1e-5 at the 99th
 percentile), but the pole-derived keys do not: ``spectral_abscissa``,
-``damping_ratio``, ``natural_frequency`` and ``max_stable_K_p`` have O(1)
-relative errors on ~1 % of the points (the quartic solver's Newton polish
-cannot recover float32's lost digits when the roots span decades). In
+``damping_ratio`` and ``natural_frequency`` are off by more than 10 % on
+2.3-2.5 % of the points, ``max_stable_K_p`` on 1.1 %, and on 8 % it is
+``inf`` in one precision and finite in the other (the quartic solver's
+Newton polish cannot recover float32's lost digits when the roots span
+decades; far breakpoints exceed float32's range). Re-measured at the second
+stop with the same numbers before and after its changes (seed 7). In
 float32, ``marginal`` (1e-9 relative) is below the arithmetic's resolution
 and does not flag points whose verdict float32 rounding decides.
 """
