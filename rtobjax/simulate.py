@@ -426,12 +426,13 @@ def time_metrics(
     set in cache: larger blocks measured slower). Each block is one XLA call
     of the vmapped scan; ``workers`` threads (default
     :func:`default_workers`) run blocks concurrently, because XLA runs a scan
-    on one core. The per-point constants (``expm``) of a wave of blocks are
-    computed first, in the calling thread and with no scan in flight: batched
-    ``expm`` contains a dot inside a while loop, and two such calls in flight
-    at once deadlocked XLA's CPU runtime (jax 0.10.2; two concurrent scans do
-    not). ``T_s`` (concrete, scalar) selects the digital loop. Returns
-    ``{metric: array of params.shape}``.
+    on one core. The per-point constants (:func:`rtobjax.expm.expm_hold`) of
+    a wave of blocks are computed first, in the calling thread and with no
+    scan in flight. ``expm_hold`` is elementwise, but ``jax.scipy.linalg.expm``
+    (a batched dot in a while loop), run from two threads at once, deadlocked
+    XLA's CPU runtime (jax 0.10.2), so only the scans, which were measured
+    safe, run concurrently. ``T_s`` (concrete, scalar) selects the digital
+    loop. Returns ``{metric: array of params.shape}``.
     """
     cmd = command if command is not None else DEFAULT_COMMAND
     if T_s is not None:
