@@ -225,6 +225,12 @@ def _threaded(kernel, layout, chunks, workers):
         start, count, _ = layout.chunk(c)
         return _materialize(c, start, count, kernel(c))
 
+    chunks = iter(chunks)
+    first = next(chunks, None)
+    if first is None:
+        return
+    # the first chunk alone: it compiles the kernel, once, not once per worker
+    yield job(first)
     with ThreadPoolExecutor(max_workers=workers) as pool:
         futs: deque = deque()
         try:

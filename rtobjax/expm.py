@@ -19,7 +19,8 @@ flight at once deadlocked XLA's CPU runtime (jax 0.10.2).
 
 Method: scaling and squaring with a Taylor polynomial (Moler & Van Loan,
 "Nineteen dubious ways ...", SIAM Review 45 (2003), method 3): ``s =
-max(0, ceil(log2 ||M||_1))`` so that ``||M / 2^s||_1 <= 1``; the degree-18
+max(0, e)`` with ``||M||_1 = m 2^e``, ``m`` in [0.5, 1) (``frexp``), so that
+``||M / 2^s||_1 < 1`` (for FOH ``||M||_1 >= 1``, hence ``s >= 1``); the degree-18
 Taylor polynomial of ``exp`` (Horner) then has a truncation error below
 ``1/19! ~ 8e-18`` relative, under float64's rounding; ``s`` squarings follow.
 ``s`` is per point; under ``vmap`` the squaring loop runs to the batch's
@@ -87,7 +88,7 @@ def expm_hold(F, g, h, q: int = 2):
         T = _add_identity(_scale(_mul(M, T), 1.0 / k), one)
 
     def square(_, t):
-        return _mul(t, t)
+        return _as_arrays(_mul(t, t), dtype)  # structural zeros stay in dtype
 
     T = jax.lax.fori_loop(0, s, square, _as_arrays(T, dtype))
     E = jnp.stack([jnp.stack(r) for r in T[0]])

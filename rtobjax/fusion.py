@@ -30,9 +30,11 @@ def _lowest(dtype):
 
 
 def fused(tree):
-    """The leaves of ``tree`` (arrays of one shape, any dtypes), unchanged,
-    computed in a single XLA fusion (see the module docstring). Identity on
-    values; use it where several outputs share expensive elementwise work."""
+    """The leaves of ``tree`` (arrays broadcastable to one shape; bool, int
+    and float leaves may mix, but the float leaves must share one precision:
+    XLA rejects a variadic reduce over float32 and float64 together),
+    unchanged, computed in a single XLA fusion (see the module docstring).
+    Identity on values; use it where several outputs share elementwise work."""
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     if len(leaves) < 2:
         return tree

@@ -305,7 +305,7 @@ def quartic_factors(a4, a3, a2, a1, a0, iters: int = 3) -> QuadFactors:
     # rho: the power of two just above max(|b3|, |b2|^(1/2), |b1|^(1/3),
     # |b0|^(1/4)) (|b1|^(1/3) rounded up to a power of two from its exponent:
     # no cube root), so the scaling below is exact
-    dt = b1.dtype
+    dt = jnp.result_type(b1)
     _, e1 = jnp.frexp(jnp.abs(b1))
     r1 = pow2(-((-e1) // 3), dt)
     bound = jnp.maximum(

@@ -212,9 +212,8 @@ def _matvec(M, x):
 def linear_coefficients(p: Params, grid: Grid):
     """Per-point constants of the exact recursion: ``(Ad (4, 4), g0 (4,), g1
     (4,), c (4,), (k_w, k_d, k_r, k_c))`` (:func:`discretize_foh`,
-    :func:`current_gains`). Split from the scan so that the batched ``expm``
-    (a dot inside a while loop) runs in its own XLA call: see
-    :func:`time_metrics`."""
+    :func:`current_gains`). Split from the scan so that :func:`time_metrics`
+    computes them once per wave of blocks, outside the worker threads."""
     A, b, c, _ = state_space(p)
     Ad, g0, g1 = discretize_foh(A, b, grid.dt)
     return Ad, g0, g1, c, current_gains(p)
@@ -450,6 +449,10 @@ def time_metrics(
         raise InputError(f"workers: must be an integer >= 1, got {workers!r}")
     flat, shape = broadcast_params(params)
     n = flat.J.shape[0]
+    if n == 0:
+        from .step_metrics import METRICS
+
+        return {k: np.zeros(shape, bool if kind == "bool" else np.float64) for k, kind in METRICS.items()}
     # block: a power of two (>= 64) so that few distinct shapes get compiled
     blk = min(block, max(64, 1 << (max(1, n) - 1).bit_length()))
     nb = -(-n // blk)

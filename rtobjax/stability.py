@@ -48,7 +48,7 @@ import jax
 import jax.numpy as jnp
 
 from .fusion import fused
-from .model import CharPoly, char_poly, char_poly_kp, char_poly_scaled
+from .model import CharPoly, _mismatch, char_poly, char_poly_kp, char_poly_scaled
 from .params import FIELDS, NONNEGATIVE_FIELDS, POSITIVE_FIELDS, Params, validate
 from .roots import cubic_real_roots, pow2, quadratic_roots, quartic_factors, quartic_roots
 
@@ -162,8 +162,8 @@ def max_stable_K_p(p: Params):
     tiny: breakpoints then lie at K_p ~ 1/dJ (1e13..1e23), decades from the
     others. :func:`rtobjax.roots.cubic_real_roots` deflates the dominant root so
     the moderate ones keep full accuracy, and each interval's verdict is
-    evaluated on the polynomial scaled by ``1/max(1, K_p)`` (no overflow far
-    out). The far breakpoints themselves inherit dJ's rounding (relative error
+    evaluated on the polynomial scaled by a power of two ~ ``1/max(1, K_p)``
+    (exact; no overflow far out). The far breakpoints themselves inherit dJ's rounding (relative error
     ~ eps/|relative mismatch|), inherent to forming dJ in floating point.
 
     The stable set in K_p need not be an interval: on wide random draws with
@@ -177,8 +177,15 @@ def max_stable_K_p(p: Params):
     h2 = Q.a3 * Q.a2
     h1 = P.a3 * Q.a2 + Q.a3 * P.a2 - a4 * Q.a1
     h0 = P.a3 * P.a2 - a4 * P.a1
-    # Delta3(k) = (p1 + k q1) H2(k) - (p3 + k q3)^2 k q0   (p0 = 0)
-    d3 = Q.a1 * h2 - Q.a3 * Q.a3 * Q.a0
+    # Delta3(k) = (p1 + k q1) H2(k) - (p3 + k q3)^2 k q0   (p0 = 0). Its
+    # leading coefficient q1 h2 - q3^2 q0 factors (sympy) as
+    # w^3 dJ dB (g_d (dB + g_d dJ) + K_env), w = J_n g_r: written so, it is
+    # exactly 0 when dJ or dB is, where the expanded difference rounds (or,
+    # fused differently under jit, does not) to ~1e-33 and makes a spurious
+    # breakpoint near 1e35 whose far side rounding then decides
+    _, dJ, dB = _mismatch(p)
+    w = p.J_n * p.g_r
+    d3 = w * w * w * dJ * dB * (p.g_d * (dB + p.g_d * dJ) + p.K_env)
     d2 = Q.a1 * h1 + P.a1 * h2 - 2.0 * P.a3 * Q.a3 * Q.a0
     d1 = Q.a1 * h0 + P.a1 * h1 - P.a3 * P.a3 * Q.a0
     d0 = P.a1 * h0

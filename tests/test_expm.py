@@ -69,3 +69,13 @@ def test_non_finite_input_gives_nan_not_a_hang():
     F = jnp.array([[jnp.nan, 1.0], [0.0, -1.0]])
     E, W = _expm_hold(F, jnp.array([0.0, 1.0]), 1e-3, 1)
     assert np.all(np.isnan(np.asarray(E))) and np.all(np.isnan(np.asarray(W)))
+
+
+def test_float32_input_stays_float32():
+    q = r.Params.preset("hard", K_p=400.0)
+    A, b = (np.asarray(v) for v in r.state_space(q)[:2])
+    Ad64, g064, g164 = discretize_foh(jnp.asarray(A), jnp.asarray(b), 5e-4)
+    out32 = jax.jit(lambda a, bb: discretize_foh(a, bb, 5e-4))(jnp.asarray(A, jnp.float32), jnp.asarray(b, jnp.float32))
+    for got, want in zip(out32, (Ad64, g064, g164), strict=True):
+        assert got.dtype == jnp.float32
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-4, atol=1e-5 * np.max(np.abs(want)))

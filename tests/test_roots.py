@@ -181,3 +181,9 @@ def test_vectorisable_elementary_functions():
     assert np.array_equal(
         np.asarray(pow2(jnp.asarray(k32), jnp.float32)), (2.0 ** k32.astype(float)).astype(np.float32)
     )
+
+
+def test_quartic_roots_of_python_floats():
+    z = np.asarray(quartic_roots(1.0, 10.0, 35.0, 50.0, 24.0))  # (s+1)(s+2)(s+3)(s+4)
+    np.testing.assert_allclose(np.sort(z.real), [-4.0, -3.0, -2.0, -1.0], rtol=1e-14)
+    assert np.all(z.imag == 0)

@@ -152,3 +152,9 @@ def test_worker_threads_do_not_change_results(kw):
         np.testing.assert_array_equal(one[k], big[k], err_msg=k)
     with pytest.raises(InputError, match="workers"):
         time_metrics(p, t_end=0.2, n_steps=200, workers=0)
+
+
+def test_no_points_gives_empty_metrics():
+    m = time_metrics(r.Params(g_d=np.zeros(0) + 300.0), t_end=0.05, n_steps=50)
+    assert m["diverged"].shape == (0,) and m["diverged"].dtype == bool
+    assert m["overshoot"].shape == (0,) and "settling_time" in m

@@ -377,6 +377,27 @@ def test_max_stable_K_p_tiny_mismatch_vs_numpy_eigenvalues():
     np.testing.assert_allclose(m[sel], exact[sel], rtol=1e-6)
 
 
+def test_max_stable_K_p_dB_zero_exactly():
+    # B_n = B and K_tn = K_t (dB = 0 exactly) with a tiny dJ: Delta3's leading
+    # coefficient is exactly 0, so no spurious far breakpoint may appear, jitted
+    # or not; every answer, inf included, against exact rational Routh-Hurwitz
+    rng = np.random.default_rng(77)
+    n = 400
+    p = wide_points(n, seed=78)
+    rel = log_uniform(rng, 1e-12, 1e-6, n) * rng.choice([-1.0, 1.0], n)
+    p = p._replace(K_tn=p.K_t, B_n=p.B, J_n=p.J * (1 + rel))
+    eager = np.asarray(max_stable_K_p(p))
+    jitted = np.asarray(jax.jit(max_stable_K_p)(Params(*(jnp.asarray(v) for v in p))))
+    np.testing.assert_array_equal(np.isinf(eager), np.isinf(jitted))
+    for i in range(0, n, 5):
+        pi = Params(*(float(v[i]) for v in p))
+        m = float(jitted[i])
+        if np.isinf(m):  # stable for every large K_p: check far out
+            assert _exact_stable(pi, 1e30), i
+        elif m > 0:
+            assert _exact_stable(pi, m * (1 - 1e-6)) and not _exact_stable(pi, m * (1 + 1e-6)), i
+
+
 def _tiny_mismatch_wide(n, seed):
     p = wide_points(n, seed)
     rng = np.random.default_rng(seed + 1000)
