@@ -166,6 +166,23 @@ def check_grid(t_end, n_steps) -> Grid:
     return Grid(float(t_end), int(n_steps))
 
 
+def check_model(t_end, n_steps, T_s=None, method: str = "tustin", nonlinear=None) -> Grid:
+    """Validate the horizon and the model options of :func:`simulate` and
+    :func:`time_metrics` (concrete values) -> the :class:`Grid`: the sample
+    grid of ``T_s`` (digital loop, observer ``method``; only the nonlinear
+    option ``i_max`` applies there) or ``t_end / n_steps``. Raises
+    :class:`InputError` naming the option."""
+    if T_s is None:
+        return check_grid(t_end, n_steps)
+    from .digital import check_method, check_T_s
+
+    grid = check_T_s(T_s, t_end)
+    check_method(method)
+    if nonlinear is not None and not nonlinear.only_saturation:
+        raise InputError("T_s: the digital controller supports only the nonlinear option i_max")
+    return grid
+
+
 DEFAULT_COMMAND = Command()
 DEFAULT_GRID = Grid()
 
@@ -325,22 +342,18 @@ def simulate(
         raise InputError(f"command: expected a Command, got {type(cmd).__name__}")
     if isinstance(decimate, bool) or not isinstance(decimate, (int, np.integer)) or decimate < 1:
         raise InputError(f"decimate: must be an integer >= 1, got {decimate!r}")
+    grid = check_model(t_end, n_steps, T_s, method, nonlinear)
     flat, shape = broadcast_params(params)
     if T_s is not None:
-        from .digital import check_T_s, simulate_digital_flat
+        from .digital import simulate_digital_flat
 
-        grid = check_T_s(T_s, t_end)
-        if nonlinear is not None and not nonlinear.only_saturation:
-            raise InputError("T_s: the digital controller supports only the nonlinear option i_max")
         i_max = None if nonlinear is None else nonlinear.i_max
         out = simulate_digital_flat(flat, cmd, grid, method, i_max)
     elif nonlinear is not None:
         from .nonlinear import simulate_nonlinear_flat
 
-        grid = check_grid(t_end, n_steps)
         out = simulate_nonlinear_flat(flat, cmd, grid, nonlinear)
     else:
-        grid = check_grid(t_end, n_steps)
         out = _simulate_linear(flat, cmd, grid)
     t = jnp.asarray(grid.t)[::decimate]
     fields = {k: out[k][:, ::decimate].reshape(shape + (-1,)) for k in OUTPUTS}
@@ -434,15 +447,7 @@ def time_metrics(
     loop. Returns ``{metric: array of params.shape}``.
     """
     cmd = command if command is not None else DEFAULT_COMMAND
-    if T_s is not None:
-        from .digital import check_method, check_T_s
-
-        grid = check_T_s(T_s, t_end)
-        check_method(method)
-        if nonlinear is not None and not nonlinear.only_saturation:
-            raise InputError("T_s: the digital controller supports only the nonlinear option i_max")
-    else:
-        grid = check_grid(t_end, n_steps)
+    grid = check_model(t_end, n_steps, T_s, method, nonlinear)
     if workers is None:
         workers = default_workers()
     elif isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
@@ -454,7 +459,7 @@ def time_metrics(
 
         return {k: np.zeros(shape, bool if kind == "bool" else np.float64) for k, kind in METRICS.items()}
     # block: a power of two (>= 64) so that few distinct shapes get compiled
-    blk = min(block, max(64, 1 << (max(1, n) - 1).bit_length()))
+    blk = min(block, max(64, 1 << (n - 1).bit_length()))
     nb = -(-n // blk)
     idx = np.minimum(np.arange(nb * blk), n - 1)  # pad by repeating the last point
     arrs = Params(*(np.asarray(v)[idx].reshape(nb, blk) for v in flat))

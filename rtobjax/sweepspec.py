@@ -152,8 +152,16 @@ def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep"
     sw = doc.get("sweep", {})
     if not isinstance(sw, dict):
         err("sweep", "must be a table")
-    allowed = {"name", "description", "metrics", "chunk_size", "dtype", "compute_dtype", "float32_tolerance"}
-    allowed |= {"compression"}
+    allowed = {
+        "name",
+        "description",
+        "metrics",
+        "chunk_size",
+        "dtype",
+        "compute_dtype",
+        "float32_tolerance",
+        "compression",
+    }
     for key in sw:
         if key not in allowed:
             err(f"sweep.{key}", f"unknown field (expected one of {', '.join(sorted(allowed))})")
