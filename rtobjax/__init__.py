@@ -38,6 +38,7 @@ from rtobjax.simulation.nonlinear import Nonlinear  # noqa: E402
 from rtobjax.simulation.simulate import Command, simulate, time_metrics  # noqa: E402
 from rtobjax.sweeping.atlas import Atlas, open_atlas  # noqa: E402
 from rtobjax.sweeping.engine import evaluate  # noqa: E402
+from rtobjax.sweeping.labelled import SweepResult  # noqa: E402
 from rtobjax.sweeping.spec import SweepSpec, load_sweep, parse_sweep  # noqa: E402
 from rtobjax.sweeping.store import run_sweep, sweep  # noqa: E402
 
@@ -59,6 +60,7 @@ __all__ = [
     "PRESETS",
     "Params",
     "RIGID",
+    "SweepResult",
     "SweepSpec",
     "UNITS",
     "analyze",

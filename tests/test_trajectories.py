@@ -31,7 +31,7 @@ def test_stored_trajectories_match_lsim(tmp_path):
     rtobjax.run_sweep(rtobjax.parse_sweep(SWEEP), out)
     with h5py.File(out) as f:
         g = f["trajectories"]
-        t = g["t"][()]
+        t = g["time"][()]
         y = g["tau_ext_hat"][()]
         gd, gr, J = g["g_d"][()], g["g_r"][()], g["J"][()]
         assert y.shape == (2, 401) and len(t) == 401

@@ -92,6 +92,24 @@ class ClosedLoop(NamedTuple):
     d: jnp.ndarray
 
 
+#: Units of the signal names the built-in loops use (UDUNITS spelling).
+SIGNAL_UNITS = {
+    "tau_cmd": "N m",
+    "tau_env": "N m",
+    "tau_ext_hat": "N m",
+    "tau_dis_hat": "N m",
+    "theta": "rad",
+    "th_m": "rad",
+    "th_l": "rad",
+    "omega": "rad s-1",
+    "omega_hat": "rad s-1",
+    "w_m": "rad s-1",
+    "w_l": "rad s-1",
+    "i": "A",
+    "i_ref": "A",
+}
+
+
 @dataclass(frozen=True)
 class Loop:
     """A force-control loop (see the module docstring).
@@ -124,6 +142,8 @@ class Loop:
     references: str = ""
     char_poly: Callable | None = None
     fast: tuple[tuple[str, Callable], ...] = ()
+    #: ``(signal, UDUNITS unit)`` pairs for signals not in :data:`SIGNAL_UNITS`
+    signal_units: tuple[tuple[str, str], ...] = ()
     #: the NamedTuple of the parameters (built from ``fields`` if not given)
     params_type: Any = None
     source: str = field(default="", compare=False)
@@ -171,6 +191,12 @@ class Loop:
     @property
     def signals(self) -> tuple[str, ...]:
         return tuple(self.plant_outputs) + tuple(self.controller_outputs)
+
+    def signal_unit(self, name: str) -> str:
+        """UDUNITS unit of a signal (or of ``tau_cmd``): the loop's own
+        :attr:`signal_units`, else :data:`SIGNAL_UNITS`; ``""`` if neither
+        knows it."""
+        return dict(self.signal_units).get(name, SIGNAL_UNITS.get(name, ""))
 
     @property
     def preset_table(self) -> dict[str, dict[str, float]]:

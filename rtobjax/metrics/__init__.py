@@ -13,7 +13,7 @@ from rtobjax.metrics.registry import Metric, Registry
 from rtobjax.metrics.stability import ROUTH, STABILITY
 from rtobjax.metrics.time import DIGITAL, TIME, TIME_DIGITAL
 
-__all__ = ["GROUPS", "METRICS", "EXTRA_PARAMS", "Metric", "MetricGroup", "Registry", "get_group"]
+__all__ = ["GROUPS", "METRICS", "EXTRA_PARAMS", "EXTRA_MEANINGS", "Metric", "MetricGroup", "Registry", "get_group"]
 
 #: name -> group, in the order ``rtobjax sweep --help`` lists them
 GROUPS: dict[str, MetricGroup] = {g.name: g for g in (STABILITY, ROUTH, TIME, TIME_DIGITAL, DIGITAL)}
@@ -23,6 +23,8 @@ METRICS = Registry(m for g in GROUPS.values() for m in g.metrics)
 
 #: sweepable values that are not loop fields -> (UDUNITS unit, default or None: required)
 EXTRA_PARAMS: dict[str, tuple[str, float | None]] = {"T_s": ("s", None)}
+#: their long names (atlas ``long_name``, plot labels)
+EXTRA_MEANINGS: dict[str, str] = {"T_s": "controller sample period"}
 
 
 def get_group(name: str) -> MetricGroup:

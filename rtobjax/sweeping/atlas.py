@@ -40,22 +40,60 @@ FORMAT_VERSION = 1
 COMPRESSION = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
 
 
+#: The study every atlas builds on (CF ``references``).
+PAPER = (
+    "Wijewardhana & Abeykoon, Study of Stability Variations in Reaction Torque Observer based "
+    "Force Controllers (the paper in shared/paper)"
+)
+
+
+def bool_attrs(meaning: str = "") -> dict:
+    """CF flag attributes of a 0/1 uint8 variable; ``dtype = "bool"`` is the
+    marker xarray's CF decoding turns back into ``bool`` (so ``~ds.stable``
+    is a logical not, not 254)."""
+    return {
+        "flag_values": np.array([0, 1], dtype=np.uint8),
+        "flag_meanings": "false true",
+        "dtype": "bool",
+        **({"comment": meaning} if meaning else {}),
+    }
+
+
 def create(path: str, spec, layout, kinds: Mapping[str, str]) -> h5py.File:
     """Create an empty atlas for ``spec`` at ``path`` (overwrites), returning
-    the open file; the caller fills the metric datasets tile by tile."""
+    the open file; the caller fills the metric datasets tile by tile.
+
+    CF-1.11: every variable has ``long_name`` and UDUNITS ``units`` (none on
+    flags), booleans are CF flags (:func:`bool_attrs`), the fixed parameters
+    are scalar coordinate variables named in each metric's ``coordinates``,
+    and the root has ``Conventions``, ``title``, ``history``, ``source`` and
+    ``references``."""
     from rtobjax import __version__
-    from rtobjax.metrics import EXTRA_PARAMS
     from rtobjax.metrics import METRICS as REGISTRY
 
     loop = spec.loop
-    units = {**{k: v[0] for k, v in EXTRA_PARAMS.items()}, **loop.units}
-    meanings = {f.name: f.meaning for f in loop.fields} | {"T_s": "controller sample period"}
+    units = param_units(loop)
+    meanings = param_meanings(loop)
+    fixed = dict(spec.fixed)
+    created = datetime.now(timezone.utc).isoformat(timespec="seconds")
     f = h5py.File(path, "w", track_order=True)
+    a = f.attrs
+    a["Conventions"] = "CF-1.11"
+    a["title"] = f"rtobjax stability atlas: {spec.description or spec.name} (loop {loop.name})"
+    a["history"] = f"{created} rtobjax {__version__}: rtobjax sweep {os.path.basename(spec.source)}"
+    a["source"] = f"rtobjax {__version__}, loop {loop.name}, metric groups {', '.join(spec.groups)}"
+    a["references"] = PAPER + (f"; {loop.references}" if loop.references else "")
+    a["comment"] = "Root attributes are documented in the rtobjax README, section 'Atlas format'."
     for name, values in spec.axes.items():
         d = f.create_dataset(name, data=np.asarray(values, dtype=np.float64))
         d.make_scale(name)
-        d.attrs["units"] = units.get(name, "")
+        d.attrs["units"] = units.get(name, "1")
         d.attrs["long_name"] = meanings.get(name, name)
+    for name, value in fixed.items():
+        d = f.create_dataset(name, data=np.float64(value))
+        d.attrs["units"] = units.get(name, "1")
+        d.attrs["long_name"] = meanings.get(name, name)
+    coords = " ".join(fixed)
     for key, dtype in spec.outputs().items():
         mode = getattr(spec, "compression", "all")
         filters = COMPRESSION if mode == "all" or (mode == "bools" and kinds[key] == "bool") else {}
@@ -63,12 +101,17 @@ def create(path: str, spec, layout, kinds: Mapping[str, str]) -> h5py.File:
         for i, name in enumerate(spec.axes):
             d.dims[i].attach_scale(f[name])
         d.attrs["long_name"] = REGISTRY.long_name(key)
-        d.attrs["units"] = REGISTRY.unit(key) if kinds[key] != "bool" else ""
+        if kinds[key] == "bool":
+            for k, v in bool_attrs().items():
+                d.attrs[k] = v
+        else:
+            d.attrs["units"] = REGISTRY.unit(key) or "1"
+        if coords:
+            d.attrs["coordinates"] = coords
         d.attrs["rtobjax_kind"] = kinds[key]
-    a = f.attrs
     a["rtobjax_atlas"] = FORMAT_VERSION
     a["rtobjax_version"] = __version__
-    a["created"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    a["created"] = created
     a["sweep_name"] = spec.name
     a["sweep_description"] = spec.description
     a["sweep_text"] = spec.text
@@ -77,9 +120,8 @@ def create(path: str, spec, layout, kinds: Mapping[str, str]) -> h5py.File:
     a["metric_groups"] = json.dumps(spec.groups)
     a["dims"] = json.dumps(list(spec.axes))
     a["preset"] = spec.preset or ""
-    fixed = dict(spec.fixed)
     a["fixed_params"] = json.dumps(fixed)
-    a["units"] = json.dumps({k: units.get(k, "") for k in list(spec.axes) + list(fixed)})
+    a["units"] = json.dumps({k: units.get(k, "1") for k in list(spec.axes) + list(fixed)})
     a["loop"] = loop.name
     a["loop_description"] = loop.describe()
     a["loop_fields"] = json.dumps({x.name: x.unit for x in loop.fields})
@@ -96,6 +138,20 @@ def create(path: str, spec, layout, kinds: Mapping[str, str]) -> h5py.File:
         a["float32_check_points"] = chk["points"]
         a["float32_check_disagree"] = json.dumps(chk["disagree"])
     return f
+
+
+def param_units(loop) -> dict[str, str]:
+    """UDUNITS unit of every parameter a sweep of ``loop`` can name."""
+    from rtobjax.metrics import EXTRA_PARAMS
+
+    return {**{k: v[0] for k, v in EXTRA_PARAMS.items()}, **loop.units}
+
+
+def param_meanings(loop) -> dict[str, str]:
+    """Long name of every parameter a sweep of ``loop`` can name."""
+    from rtobjax.metrics import EXTRA_MEANINGS
+
+    return EXTRA_MEANINGS | {f.name: f.meaning for f in loop.fields}
 
 
 class Atlas:
@@ -135,12 +191,16 @@ class Atlas:
             if d not in self.file:
                 raise InputError(f"{self.path}: axis dataset {d!r} is missing")
             self.axes[d] = self.file[d][()]
-        self.metrics = [k for k in self.file if k not in self.axes and isinstance(self.file[k], h5py.Dataset)]
+        self.fixed = json.loads(a["fixed_params"])
+        self.metrics = [
+            k
+            for k in self.file
+            if k not in self.axes and k not in self.fixed and isinstance(self.file[k], h5py.Dataset)
+        ]
         shape = tuple(len(v) for v in self.axes.values())
         for k in self.metrics:
             if self.file[k].shape != shape:
                 raise InputError(f"{self.path}: metric {k!r} has shape {self.file[k].shape}, axes say {shape}")
-        self.fixed = json.loads(a["fixed_params"])
         self.units = json.loads(a["units"])
         self.groups = json.loads(a["metric_groups"])
         self.loop = str(a.get("loop", "rigid"))
@@ -202,9 +262,32 @@ class Atlas:
     def __exit__(self, *exc):
         self.close()
 
+    def to_xarray(self):
+        """The whole atlas as an ``xarray.Dataset`` (read into memory; booleans
+        as bool), labelled as :class:`rtobjax.sweeping.labelled.SweepResult`
+        labels an in-memory sweep. For lazy reads use
+        ``xarray.open_dataset(path, engine="h5netcdf")``."""
+        from rtobjax.loops import get_loop
+        from rtobjax.sweeping.labelled import to_dataset
+
+        loop = get_loop(self.loop) if "loop_source" not in self.attrs else None
+        if loop is None:
+            from rtobjax.sweeping.spec import parse_sweep
+
+            loop = parse_sweep(self.attrs["sweep_text"], source=self.path).loop
+        keep = ("Conventions", "title", "history", "source", "references", "sweep_name", "loop", "sweep_text")
+        attrs = {k: self.attrs[k] for k in keep if k in self.attrs}
+        return to_dataset(self.axes, self.fixed, {k: self[k] for k in self.metrics}, loop, attrs)
+
     def __repr__(self):
-        ax = ", ".join(f"{k}[{len(v)}]" for k, v in self.axes.items())
-        return f"Atlas({self.path!r}, axes=({ax}), metrics={self.metrics})"
+        from rtobjax.sweeping.labelled import _summary
+
+        return f"<Atlas {os.path.basename(self.path)}: {_summary(self.axes, self.metrics, self.loop)}>"
+
+    def _repr_html_(self):
+        from rtobjax.sweeping.labelled import _html
+
+        return _html(f"Atlas {os.path.basename(self.path)}", self.axes, self.fixed, self.metrics, self.loop)
 
 
 def open_atlas(path: str) -> Atlas:

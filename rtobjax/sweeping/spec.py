@@ -37,8 +37,10 @@ fields take Table I's values (``J_n`` follows ``J`` and ``K_tn`` follows
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import sys
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -140,8 +142,59 @@ def _int(x) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
-def parse_sweep(text: str, source: str = "<string>", default_name: str = "sweep") -> SweepSpec:
-    """Validate the TOML ``text`` of a sweep (``source`` names it in errors)."""
+def _toml_value(v, where: str) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        x = float(v)
+        return "nan" if x != x else ("inf" if x == math.inf else "-inf" if x == -math.inf else repr(x))
+    if isinstance(v, str):
+        return json.dumps(v)  # a JSON string is a TOML basic string
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x, where) for x in v) + "]"
+    if isinstance(v, Mapping):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x, f'{where}.{k}')}" for k, x in v.items()) + " }"
+    raise InputError(f"{type(v).__name__} value is not expressible in a sweep file", field=where, source="<dict>")
+
+
+def _toml_key(k) -> str:
+    k = str(k)
+    return k if k.replace("_", "a").replace("-", "a").isalnum() and k.isascii() else json.dumps(k)
+
+
+def sweep_toml(doc: Mapping) -> str:
+    """The TOML text of a sweep given as a dict of its tables (``{"sweep":
+    {...}, "params": {...}, "options": {"time": {...}}, ...}``): what the atlas
+    stores as ``sweep_text`` and a resumed run re-parses."""
+    lines = []
+    for top, table in doc.items():
+        if not isinstance(table, Mapping):
+            raise InputError("must be a table (a dict)", field=str(top), source="<dict>")
+        nested = top == "options"
+        lines.append(f"[{_toml_key(top)}]")
+        for k, v in table.items():
+            if nested and isinstance(v, Mapping):
+                continue
+            lines.append(f"{_toml_key(k)} = {_toml_value(v, f'{top}.{k}')}")
+        if nested:
+            for k, v in table.items():
+                if isinstance(v, Mapping):
+                    lines.append(f"[{_toml_key(top)}.{_toml_key(k)}]")
+                    lines += [f"{_toml_key(a)} = {_toml_value(x, f'{top}.{k}.{a}')}" for a, x in v.items()]
+    return "\n".join(lines) + "\n"
+
+
+def parse_sweep(text: str | Mapping, source: str = "<string>", default_name: str = "sweep") -> SweepSpec:
+    """Validate a sweep: the TOML ``text`` of a sweep file, or a dict of its
+    tables (turned into TOML by :func:`sweep_toml`, so it is checked, stored
+    and resumed exactly as a file is). ``source`` names it in errors."""
+    if isinstance(text, Mapping):
+        source = "<dict>" if source == "<string>" else source
+        text = sweep_toml(text)
 
     def err(fieldname: str, what: str):
         raise InputError(what, field=fieldname, source=source)

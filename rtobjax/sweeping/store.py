@@ -24,7 +24,7 @@ import json
 import os
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -373,46 +373,75 @@ def write_atlas_from_journal(spec, layout, journals, kinds, out: Path):
 def sweep(spec: SweepSpec | str | Path, out: str | Path | None = None, **kwargs):
     """The sweep engine from Python: with ``out``, write the atlas there (as
     ``rtobjax sweep``; keyword arguments as :func:`run_sweep`) and return its
-    path; without, return ``{metric: array of spec.shape}`` in memory."""
+    path; without, return a :class:`~rtobjax.sweeping.labelled.SweepResult`
+    in memory (a mapping ``{metric: array of spec.shape}`` with axes, units
+    and ``.to_xarray()``). ``spec``: a :class:`SweepSpec`, a sweep file's
+    path, or a dict with the sweep file's tables."""
     from rtobjax.sweeping.engine import evaluate
+    from rtobjax.sweeping.labelled import SweepResult
+    from rtobjax.sweeping.spec import parse_sweep
 
-    if not isinstance(spec, SweepSpec):
+    if isinstance(spec, Mapping):
+        spec = parse_sweep(spec)
+    elif not isinstance(spec, SweepSpec):
         spec = load_sweep(spec)
     if out is None:
-        return evaluate(spec, devices=kwargs.get("devices"), progress=kwargs.get("progress"))
+        return SweepResult(spec, evaluate(spec, devices=kwargs.get("devices"), progress=kwargs.get("progress")))
     return run_sweep(spec, out, **kwargs)
 
 
 def write_trajectories(f, spec: SweepSpec):
     """Store the step responses of the sweep's ``[trajectories]`` points in the
-    atlas group ``/trajectories``: ``t`` (n_t,), one (n_points, n_t) dataset per
-    output of :class:`rtobjax.simulate.Trajectory`, ``point_index`` (n_points,
-    n_axes) and each axis' value per point. The loop is the continuous linear
-    one under a unit step (documented in the group's attributes)."""
+    atlas group ``/trajectories``, a netCDF-4 group with its own dimensions:
+    ``point`` (n_points) and ``time`` (n_t, coordinate [s]); one
+    (point, time) variable per signal of the loop (and ``tau_cmd``) with its
+    unit; each axis' value per point, ``NAME`` (point,), and its grid index,
+    ``NAME_index``. The loop is the continuous linear one under a unit step
+    (:func:`rtobjax.simulation.loop_time.simulate_point`)."""
     tr = spec.trajectories
     if not tr:
         return
-    from rtobjax.loops.rigid.params import FIELDS, Params
-    from rtobjax.simulation.simulate import simulate
+    import jax
 
+    from rtobjax.simulation.base import Command, check_grid
+    from rtobjax.simulation.loop_time import simulate_point
+    from rtobjax.sweeping.atlas import param_meanings, param_units
+
+    loop = spec.loop
     names = list(spec.axes)
     index = np.asarray(tr["index"], dtype=np.int64)  # (n_points, n_axes)
     values = {**spec.fixed, **{k: np.asarray(spec.axes[k])[index[:, a]] for a, k in enumerate(names)}}
-    traj = simulate(
-        Params(**{k: v for k, v in values.items() if k in FIELDS}),
-        t_end=tr["t_end"],
-        n_steps=tr["n_steps"],
-        decimate=tr["decimate"],
+    n_pts = index.shape[0]
+    p = loop.params(
+        **{k: np.broadcast_to(np.asarray(v, np.float64), (n_pts,)) for k, v in values.items() if k in loop.field_names}
     )
-    g = f.create_group("trajectories")
+    grid = check_grid(tr["t_end"], tr["n_steps"])
+    out = jax.jit(jax.vmap(lambda q: simulate_point(loop, q, Command(), grid)))(p)
+    dec = tr["decimate"]
+    units, meanings = param_units(loop), param_meanings(loop)
+    g = f.create_group("trajectories", track_order=True)
     g.attrs["command"] = "unit step at t = 0 [N m]"
-    g.attrs["loop"] = "continuous, linear (rtobjax.simulate)"
-    g.attrs["decimate"] = tr["decimate"]
+    g.attrs["loop"] = f"{loop.name}, continuous, linear (rtobjax.simulation.loop_time.simulate_point)"
+    g.attrs["decimate"] = dec
     g.attrs["t_end"] = tr["t_end"]
     g.attrs["n_steps"] = tr["n_steps"]
-    g.create_dataset("t", data=np.asarray(traj.t))
-    for field in traj._fields[1:]:
-        g.create_dataset(field, data=np.asarray(getattr(traj, field)))
-    g.create_dataset("point_index", data=index)
-    for k in names:
-        g.create_dataset(k, data=values[k])
+    t = g.create_dataset("time", data=np.asarray(out["t"])[0, ::dec])
+    t.make_scale("time")
+    t.attrs.update({"units": "s", "standard_name": "time", "long_name": "time since the step", "axis": "T"})
+    pt = g.create_dataset("point", data=np.arange(n_pts, dtype=np.int64))
+    pt.make_scale("point")
+    pt.attrs.update({"units": "1", "long_name": "index of the [trajectories] point"})
+    for sig in ("tau_cmd",) + tuple(loop.signals):
+        d = g.create_dataset(sig, data=np.asarray(out[sig])[:, ::dec])
+        d.dims[0].attach_scale(pt)
+        d.dims[1].attach_scale(t)
+        d.attrs["units"] = loop.signal_unit(sig) or "1"
+        d.attrs["long_name"] = "force command" if sig == "tau_cmd" else f"signal {sig} of loop {loop.name}"
+        d.attrs["coordinates"] = " ".join(names)
+    for a, k in enumerate(names):
+        d = g.create_dataset(k, data=np.asarray(values[k], np.float64))
+        d.dims[0].attach_scale(pt)
+        d.attrs.update({"units": units.get(k, "1"), "long_name": meanings.get(k, k)})
+        d = g.create_dataset(f"{k}_index", data=index[:, a])
+        d.dims[0].attach_scale(pt)
+        d.attrs.update({"units": "1", "long_name": f"index of {k} on the atlas axis {k}"})
