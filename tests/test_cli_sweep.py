@@ -168,9 +168,12 @@ def test_bad_sweep_file_one_line_exit_2_no_output(tmp_path, text, field, what):
 
 
 def test_output_in_missing_folder(sweep_file, tmp_path):
-    code, _, err = run_cli("sweep", str(sweep_file), "-o", str(tmp_path / "nope" / "a.h5"))
-    assert code == 2 and "--output" in err and "does not exist" in err
-    assert not (tmp_path / "nope").exists()
+    # the missing folders of -o are created (the README's results/large/large_1e8.h5)
+    out = tmp_path / "nope" / "deeper" / "a.h5"
+    code, _, err = run_cli("sweep", str(sweep_file), "-o", str(out), "--quiet")
+    assert code == 0, err
+    with rtobjax.open_atlas(out) as a:
+        assert "stable" in a.metrics
 
 
 def test_missing_sweep_file(tmp_path):

@@ -3,6 +3,7 @@ come from the atlases."""
 
 from __future__ import annotations
 
+import json
 import re
 
 import matplotlib.image as mpimg
@@ -70,10 +71,12 @@ def test_paper_job_reduced(tmp_path):
     # Figs. 8/9: each run's verdict from its poles in the report
     assert "K_p = 3000: unstable although f1 > 0" in text
     assert "Fig. 9" in text and "g_d = g_r = 300 (nominal): unstable" in text
-    # the guidelines hook appends its section when rtobjax.reports.guidelines has its function
-    if paper.guidelines_section([out / "atlases" / "fig4_soft.h5"]) is not None:
-        assert "section (`rtobjax.reports.guidelines.guidelines_markdown`) failed" not in text
-        assert text.index("## Figs. 8 and 9") < text.index("## Files")
+    # the guidelines: GUIDELINES.md and guidelines.json beside the report, whose section is the same Markdown
+    assert "write_guidelines`) failed" not in text
+    gmd = (out / "GUIDELINES.md").read_text()
+    assert gmd.startswith("## Design guidelines") and gmd.rstrip() in text
+    assert json.loads((out / "guidelines.json").read_text())["schema"] == "rtobjax-guidelines/1"
+    assert text.index("## Figs. 8 and 9") < text.index("## Design guidelines") < text.index("## Files")
 
 
 def test_paper_unknown_only(tmp_path):

@@ -8,7 +8,7 @@ in <= 30 s on one H100-class GPU.
 from __future__ import annotations
 
 import time
-from pathlib import Path
+from importlib import resources
 
 import jax
 import jax.numpy as jnp
@@ -20,7 +20,8 @@ from rtobjax.sweeping.spec import parse_sweep
 
 from . import best_of, random_points
 
-SWEEP = Path(__file__).resolve().parents[2] / "sweeps" / "large_1e8.toml"
+#: the shipped 1e8-point sweep: package data ``rtobjax._sweeps`` (the repository's ``sweeps/``)
+SWEEP = resources.files("rtobjax._sweeps") / "large_1e8.toml"
 
 
 def _rate(f, arg, n, reps=3):

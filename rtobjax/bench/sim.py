@@ -40,8 +40,8 @@ def run(quick: bool = False) -> str:
     import scipy.signal as ss
 
     import rtobjax as r
-    from rtobjax.nonlinear import Nonlinear
-    from rtobjax.simulate import time_metrics
+    from rtobjax.simulation.nonlinear import Nonlinear
+    from rtobjax.simulation.simulate import time_metrics
 
     n_steps = 2000
     t_end = 1.0

@@ -22,25 +22,29 @@ import subprocess
 import sys
 import tempfile
 import time
+from importlib import resources
 from pathlib import Path
 
 import h5py
 import jax
 import numpy as np
 
-from rtobjax.metrics.groups import get_group
+from rtobjax.metrics import get_group
 from rtobjax.sweeping.engine import layout_for, make_kernel
 from rtobjax.sweeping.spec import parse_sweep
 
 from . import best_of, random_points
 
-SWEEP = Path(__file__).resolve().parents[2] / "sweeps" / "large_1e8.toml"
+#: the shipped 1e8-point sweep: package data ``rtobjax._sweeps`` (the repository's ``sweeps/``)
+SWEEP = resources.files("rtobjax._sweeps") / "large_1e8.toml"
 
 
 def _bare_kernel(group: str, n: int) -> float:
+    from rtobjax.loops import get_loop
+
     p = random_points(n)
-    fn = get_group(group).fn
-    f = jax.jit(jax.vmap(lambda q: fn(q, {})))
+    fn, loop = get_group(group).fn, get_loop("rigid")
+    f = jax.jit(jax.vmap(lambda q: fn(loop, q, {})))
     best = best_of(lambda: jax.block_until_ready(f(p)))
     return n / best
 
@@ -67,7 +71,8 @@ def _cli_sweep(sweep_path: Path, out: Path) -> dict:
     with h5py.File(out) as f:
         write_s = float(f.attrs["write_seconds"])
         loop = float(f.attrs["loop_seconds"]) - float(f.attrs["first_chunk_seconds"])
-        steady = (f["stable"].size - int(f.attrs["first_chunk_points"])) / loop if loop > 0 else float("nan")
+        after = f["stable"].size - int(f.attrs["first_chunk_points"])  # 0 when one chunk holds the sweep
+        steady = after / loop if loop > 0 and after > 0 else float("nan")
         raw = sum(f[k].size * f[k].dtype.itemsize for k in f if k not in f.attrs["dims"])
     return {
         "wall": wall,
@@ -82,8 +87,8 @@ def _cli_sweep(sweep_path: Path, out: Path) -> dict:
 def _filters(path: Path) -> list[tuple[str, float, float]]:
     rows = []
     with h5py.File(path) as f:
-        data = {k: f[k][()] for k in f if k not in f.attrs["dims"]}
-        chunks = f["stable"].chunks
+        shape, chunks = f["stable"].shape, f["stable"].chunks  # the metrics: not axes, scalars or groups
+        data = {k: v[()] for k, v in f.items() if isinstance(v, h5py.Dataset) and v.shape == shape}
     for label, kw in [
         ("none", {}),
         ("gzip 1 + shuffle (default)", {"compression": "gzip", "compression_opts": 1, "shuffle": True}),

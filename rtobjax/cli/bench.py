@@ -4,27 +4,30 @@ from __future__ import annotations
 
 import click
 
+from rtobjax.bench import SECTIONS
+from rtobjax.cli.common import make_parent, output_option, write_text_atomic, wrote
 from rtobjax.cli.main import cli
+from rtobjax.errors import InputError
 
 
-@cli.command()
-@click.argument("sections", nargs=-1)
+@cli.command(
+    help=f"Run benchmark SECTIONs ({', '.join(SECTIONS)}; default: all) and print Markdown tables.",
+    short_help="Measured throughput, side by side with reference tools.",
+)
+@click.argument("sections", nargs=-1, type=click.Choice(list(SECTIONS)), metavar="[SECTION]...")
 @click.option("--quick", is_flag=True, help="Small sizes (a smoke run; numbers are not representative).")
-@click.option("--out", type=click.Path(dir_okay=False), help="Also write the Markdown report here.")
-def bench(sections, quick, out):
-    """Run benchmark SECTIONS (default: all) and print Markdown tables."""
+@output_option("Also write the Markdown report here.", "OUT.md", aliases=("--out",))
+def bench(sections, quick, output):
     from rtobjax import bench as B
-    from rtobjax.errors import InputError
 
-    names = list(sections) or list(B.SECTIONS)
-    for n in names:
-        if n not in B.SECTIONS:
-            raise InputError(f"bench: unknown section {n!r}; expected one of {', '.join(B.SECTIONS)}")
+    if output is not None and output.endswith(("/", "\\")):
+        raise InputError(f"--output {output}: expected a file name")
+    names = list(dict.fromkeys(sections)) or list(SECTIONS)
     parts = [f"machine: {B.machine()}\n"]
     for n in names:
         report = B.run(n, quick=quick)
         click.echo(report)
         parts.append(report)
-    if out:
-        with open(out, "w") as f:
-            f.write("\n".join(parts))
+    if output:
+        write_text_atomic(make_parent(output), "\n".join(parts))
+        wrote(output)

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import click
 
+from rtobjax.cli.common import make_parent, output_option, write_text_atomic, wrote
 from rtobjax.cli.main import cli
 from rtobjax.errors import InputError
 
@@ -16,32 +15,13 @@ def _check_out(opt: str, path: str | None):
     if path is None:
         return
     p = Path(path)
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise InputError(f"{opt} {path}: folder {parent} does not exist")
-    if p.is_dir():
-        raise InputError(f"{opt} {path}: is a folder")
-
-
-def _write_atomic(path: str, text: str):
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=str(p.parent if str(p.parent) else "."))
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    if p.is_dir() or path.endswith(("/", "\\")):
+        raise InputError(f"{opt} {path}: is a folder; expected a file name")
 
 
 @cli.command("guidelines")
 @click.argument("atlas_files", nargs=-1, required=True, metavar="ATLAS.h5 [ATLAS2.h5 ...]")
-@click.option("--md", "md_out", metavar="OUT.md", help="Write the Markdown report here (default: stdout).")
+@output_option("Write the Markdown report here (default: stdout).", "OUT.md", aliases=("--md",), name="md_out")
 @click.option("--json", "json_out", metavar="OUT.json", help="Write the JSON report here.")
 @click.option(
     "--kp-factor",
@@ -50,7 +30,12 @@ def _write_atomic(path: str, text: str):
     show_default=True,
     help="Requirement: max_stable_K_p >= FACTOR * K_p.",
 )
-@click.option("--min-bandwidth", type=float, default=None, help="Requirement on the atlas's bandwidth metric.")
+@click.option(
+    "--min-bandwidth",
+    type=float,
+    default=None,
+    help="Requirement: the atlas's bandwidth metric >= this [its unit, rad/s].",
+)
 @click.option("--bandwidth-metric", default=None, help="Name of the bandwidth metric (default: auto).")
 @click.option("--max-cutoff", type=float, default=None, help="Requirement: g_d, g_r <= this [rad/s].")
 def guidelines_cmd(atlas_files, md_out, json_out, kp_factor, min_bandwidth, bandwidth_metric, max_cutoff):
@@ -60,8 +45,10 @@ def guidelines_cmd(atlas_files, md_out, json_out, kp_factor, min_bandwidth, band
 
     if kp_factor is not None and not kp_factor > 0:
         raise InputError(f"--kp-factor {kp_factor:g}: must be > 0")
-    _check_out("--md", md_out)
+    _check_out("--output", md_out)
     _check_out("--json", json_out)
+    if md_out is not None and json_out is not None and Path(md_out).resolve() == Path(json_out).resolve():
+        raise InputError(f"--output and --json: the same file {md_out}")
     opened = []
     try:
         for path in atlas_files:
@@ -78,9 +65,14 @@ def guidelines_cmd(atlas_files, md_out, json_out, kp_factor, min_bandwidth, band
     finally:
         for a in opened:
             a.close()
+    for opt, path in (("--json", json_out), ("--output", md_out)):
+        if path:
+            make_parent(path, opt)
     if json_out:
-        _write_atomic(json_out, js + "\n")
+        write_text_atomic(json_out, js + "\n")
+        wrote(json_out)
     if md_out:
-        _write_atomic(md_out, md)
+        write_text_atomic(md_out, md)
+        wrote(md_out)
     else:
         click.echo(md, nl=False)

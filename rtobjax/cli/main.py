@@ -36,7 +36,8 @@ def main(argv=None):
     """Entry point: one-line errors, exit 2 on bad input."""
     _register()
     try:
-        rv = cli.main(args=argv, prog_name="rtobjax", standalone_mode=False)
+        args = list(sys.argv[1:] if argv is None else argv)
+        rv = cli.main(args=args, prog_name="rtobjax", standalone_mode=False, obj={"argv": args})
     except InputError as e:
         click.echo(f"rtobjax: error: {e}", err=True)
         sys.exit(2)

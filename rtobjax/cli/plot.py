@@ -3,10 +3,13 @@ study end to end)."""
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import click
 
+from rtobjax.cli.common import make_parent, output_option, wrote
 from rtobjax.cli.main import cli
 from rtobjax.errors import InputError
 
@@ -48,25 +51,30 @@ def _default_axes(atlas, x, y):
     "where",
     multiple=True,
     metavar="NAME=VALUE",
-    help="Fix another axis at its coordinate nearest VALUE (repeatable); unfixed axes take their first value.",
+    help="Fix another axis at the grid value VALUE (repeatable); unfixed axes take their first value.",
+)
+@click.option(
+    "--nearest",
+    is_flag=True,
+    help="Let --where VALUE off the grid take the nearest grid value (said on stderr) instead of an error.",
 )
 @click.option("--surface", is_flag=True, help="3-D surface instead of a 2-D map.")
 @click.option("--facet", default=None, metavar="AXIS", help="Small multiples over the values of AXIS.")
-@click.option("-o", "--output", "output", required=True, metavar="OUT.png", help="Figure to write (.png/.pdf/.svg).")
+@output_option("Figure to write (.png/.pdf/.svg).", "OUT.png", required=True)
 @click.option("--width", type=int, default=None, help="Width in pixels [default 1200; 1800 with --facet].")
 @click.option("--height", type=int, default=None, help="Height in pixels [default 900; 1100 with --facet].")
 @click.option("--size", default=None, metavar="WxH", help="Both, in pixels, e.g. 1600x1000.")
 @click.option("--dpi", type=int, default=150, show_default=True, help="Dots per inch (sets text size vs pixels).")
-def plot(atlas_file, metric, x, y, where, surface, facet, output, width, height, size, dpi):
+def plot(atlas_file, metric, x, y, where, nearest, surface, facet, output, width, height, size, dpi):
     """Draw METRIC of ATLAS.h5 over two axes, the others fixed by --where."""
     from rtobjax.reports import plots
     from rtobjax.sweeping.atlas import open_atlas
 
     out = Path(output)
     if out.suffix.lower() not in _FORMATS:
-        raise InputError(f"-o {output}: unknown figure format {out.suffix!r} (use {', '.join(_FORMATS)})")
-    if not out.parent.exists():
-        raise InputError(f"-o {output}: folder {str(out.parent)!r} does not exist")
+        raise InputError(f"--output {output}: unknown figure format {out.suffix!r} (use {', '.join(_FORMATS)})")
+    if out.is_dir():
+        raise InputError(f"--output {output}: is a folder; expected a file name")
     if not (20 <= dpi <= 1200):
         raise InputError(f"--dpi {dpi}: expected 20..1200")
     w0, h0 = (1800, 1100) if facet else (1200, 900)
@@ -79,17 +87,39 @@ def plot(atlas_file, metric, x, y, where, surface, facet, output, width, height,
     wh = _parse_where(where)
     with open_atlas(atlas_file) as atlas:
         x, y = _default_axes(atlas, x, y)
-        plots.check_request(atlas, metric, x, y, wh, facet=facet)  # every input error before drawing
+        # every input error before drawing
+        idx = plots.check_request(atlas, metric, x, y, wh, facet=facet, nearest=nearest)
+        for name, value in wh.items():
+            if plots.grid_match(atlas.axes[name], value) is None:
+                used = float(atlas.axes[name][idx[name]])
+                click.echo(f"--where {name}={value:g}: not a grid value; using the nearest, {used:.6g}", err=True)
+        kw = {"surface": surface, "size_px": (w, h), "dpi": dpi, "nearest": nearest}
         if facet:
-            fig = plots.plot_facets(atlas, metric, x, y, facet, wh, surface=surface, size_px=(w, h), dpi=dpi)
+            fig = plots.plot_facets(atlas, metric, x, y, facet, wh, **kw)
         else:
-            fig = plots.plot_map(atlas, metric, x, y, wh, surface=surface, size_px=(w, h), dpi=dpi)
-    plots.save(fig, out)
-    click.echo(f"wrote {out}", err=True)
+            fig = plots.plot_map(atlas, metric, x, y, wh, **kw)
+    _save_atomic(plots, fig, make_parent(out))
+    wrote(out)
+
+
+def _save_atomic(plots, fig, out: Path):
+    """Save ``fig`` beside ``out``, then rename: the figure appears whole or not at all."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix, dir=str(out.parent))
+    os.close(fd)
+    try:
+        plots.save(fig, tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 @cli.command()
-@click.option("--out", "out", default="results/paper", show_default=True, metavar="DIR", help="Output folder.")
+@output_option("Output folder.", "DIR", aliases=("--out",), default="results/paper", show_default=True)
 @click.option("--pdf", is_flag=True, help="Also write every figure as PDF.")
 @click.option(
     "--grid",
@@ -98,10 +128,12 @@ def plot(atlas_file, metric, x, y, where, surface, facet, output, width, height,
     metavar="N",
     help="Points per g_d / g_r axis (default: the sweep files' 151; env RTOBJAX_PAPER_GRID). For quick runs.",
 )
-@click.option("--quiet", is_flag=True, help="No progress bars.")
-def paper(out, pdf, grid, quiet):
-    """Reproduce the paper's study: sweeps, figures and REPORT.md in DIR."""
+@click.option("--quiet", is_flag=True, help="No progress lines.")
+def paper(output, pdf, grid, quiet):
+    """Reproduce the paper's study: sweeps, figures, guidelines and REPORT.md in DIR."""
     from rtobjax.reports.paper import run_paper
 
-    rep = run_paper(out, pdf=pdf, grid=grid, progress=not quiet)
-    click.echo(f"wrote {rep}", err=True)
+    if Path(output).exists() and not Path(output).is_dir():
+        raise InputError(f"--output {output}: is a file; expected a folder")
+    rep = run_paper(output, pdf=pdf, grid=grid, progress=not quiet)
+    wrote(Path(rep).parent, f"{Path(rep).name}, the figures, atlases/ and the guidelines")

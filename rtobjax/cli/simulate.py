@@ -1,29 +1,50 @@
-"""``rtobjax simulate``: trajectories of one point or a handful, to HDF5 or CSV,
-and with ``--plot`` a PNG in the style of the paper's Fig. 8 (tau_ext_hat of
-each point against time, the command dashed; the current below).
+"""``rtobjax simulate``: trajectories of one point or a handful, to a
+netCDF-4 file (``.nc``/``.h5``, CF-1.11: :mod:`rtobjax.simulation.files`) or
+CSV, and with ``--plot`` a PNG in the style of the paper's Fig. 8
+(tau_ext_hat of each point against time, the command dashed; the current
+below).
 
 Points: ``--preset`` and ``--set NAME=VALUE`` (repeatable); a comma list
 ``--set K_p=0.1,400,1000`` makes one point per value (several lists must have
 the same length or length 1). Or a sweep file (its fixed values and axes; at
-most :data:`MAX_POINTS` points), which ``--set`` then overrides.
+most :data:`MAX_POINTS` points), which ``--set`` then overrides. The sample
+period ``T_s`` (the digital controller) is spelled as in a sweep file:
+``--set T_s=1e-4`` (or ``--T-s 1e-4``; one value).
 """
 
 from __future__ import annotations
 
 import os
+import shlex
 import tempfile
 
 import click
 import numpy as np
 
+from rtobjax.cli.common import AliasOption, Status, make_parent, output_option, wrote
 from rtobjax.cli.main import cli
 from rtobjax.errors import InputError
 from rtobjax.loops.rigid.params import FIELDS, PRESETS, Params, validate
+from rtobjax.simulation.base import SHAPES
+from rtobjax.simulation.digital import METHODS
+from rtobjax.simulation.files import file_format
 
 MAX_POINTS = 16
 
+#: parameters ``--set`` takes besides the loop's fields (one value each)
+EXTRA = ("T_s",)
 
-def _points(sweep, preset, sets) -> tuple[dict[str, np.ndarray], int]:
+
+def _floats(k, v) -> np.ndarray:
+    try:
+        return np.array([float(x) for x in v.split(",")])
+    except ValueError:
+        raise InputError(f"--set {k}: not a number or comma list of numbers: {v!r}") from None
+
+
+def _points(sweep, preset, sets) -> tuple[dict[str, np.ndarray], int, float | None]:
+    """``({field: values}, number of points, T_s or None)`` from the sweep
+    file, ``--preset`` and ``--set``."""
     vals: dict[str, np.ndarray] = {}
     if sweep:
         from rtobjax.sweeping.spec import load_sweep
@@ -36,9 +57,6 @@ def _points(sweep, preset, sets) -> tuple[dict[str, np.ndarray], int]:
             vals[k] = g.ravel()
         for k, v in spec.fixed.items():
             vals[k] = np.array([v])
-    elif preset:
-        if preset not in PRESETS:
-            raise InputError(f"--preset: unknown {preset!r} (expected one of {', '.join(PRESETS)})")
     if preset:
         for k, v in PRESETS[preset].items():
             vals[k] = np.array([v])
@@ -47,56 +65,24 @@ def _points(sweep, preset, sets) -> tuple[dict[str, np.ndarray], int]:
             raise InputError(f"--set: expected NAME=VALUE, got {s!r}")
         k, v = s.split("=", 1)
         k = k.strip()
-        if k not in FIELDS:
-            raise InputError(f"--set {k}: unknown parameter (expected one of {', '.join(FIELDS)})")
-        try:
-            vals[k] = np.array([float(x) for x in v.split(",")])
-        except ValueError:
-            raise InputError(f"--set {k}: not a number or comma list of numbers: {v!r}") from None
+        if k not in FIELDS and k not in EXTRA:
+            raise InputError(f"--set {k}: unknown parameter (expected one of {', '.join((*FIELDS, *EXTRA))})")
+        vals[k] = _floats(k, v)
+    T_s = None
+    if "T_s" in vals:
+        ts = np.unique(vals.pop("T_s"))
+        if len(ts) != 1:
+            got = ", ".join(f"{v:g}" for v in ts)
+            raise InputError(f"T_s: simulate takes one sample period, got {got} (choose one with --set T_s=VALUE)")
+        T_s = float(ts[0])
+    vals = {k: v for k, v in vals.items() if k in FIELDS}
     lens = {len(v) for v in vals.values()} - {1}
     if len(lens) > 1:
         raise InputError(f"--set: value lists have different lengths {sorted(lens)}")
     n = lens.pop() if lens else 1
     if n > MAX_POINTS:
         raise InputError(f"--set: {n} points; simulate takes at most {MAX_POINTS}")
-    return {k: v for k, v in vals.items() if k in FIELDS}, n
-
-
-def _write(path, traj, params: Params, n):
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in (".h5", ".hdf5", ".csv"):
-        raise InputError(f"--out: {path!r}: expected a .h5, .hdf5 or .csv file name")
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".rtobjax-sim-", suffix=ext, dir=d)
-    os.close(fd)
-    try:
-        names = ("tau_cmd", "theta", "omega", "i", "tau_ext_hat", "tau_env")
-        t = np.asarray(traj.t)
-        if ext == ".csv":
-            cols = ["point", *FIELDS, "t", *names]
-            rows = []
-            for j in range(n):
-                pv = [np.broadcast_to(np.asarray(v, float), (n,))[j] for v in params]
-                data = [np.full_like(t, j), *(np.full_like(t, x) for x in pv), t]
-                data += [np.asarray(getattr(traj, k))[j] for k in names]
-                rows.append(np.column_stack(data))
-            np.savetxt(tmp, np.vstack(rows), delimiter=",", header=",".join(cols), comments="", fmt="%.17g")
-        else:
-            import h5py
-
-            with h5py.File(tmp, "w") as f:
-                f.attrs["units"] = "SI: s, rad, rad/s, A, N m"
-                f.create_dataset("t", data=t)
-                for k in names:
-                    f.create_dataset(k, data=np.asarray(getattr(traj, k)), compression="gzip")
-                g = f.create_group("params")
-                for k, v in zip(FIELDS, params):
-                    g.create_dataset(k, data=np.broadcast_to(np.asarray(v, float), (n,)))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    return vals, n, T_s
 
 
 def _label(vals, n, j):
@@ -145,42 +131,128 @@ def plot_trajectories(path, traj, vals, n, title=""):
             os.unlink(tmp)
 
 
+def _history(ctx) -> str:
+    import datetime
+
+    from rtobjax import __version__
+
+    argv = (ctx.find_root().obj or {}).get("argv")
+    cmd = "rtobjax " + shlex.join(argv) if argv else "rtobjax simulate"
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    return f"{now}: {cmd} (rtobjax {__version__})"
+
+
+#: library field -> the option that sets it
+_OPTS = {
+    "T_s": "--T-s",
+    "t_end": "--t-end",
+    "n_steps": "--n-steps",
+    "method": "--method",
+    "i_max": "--i-max",
+    "theta_c": "--theta-c",
+    "B_env": "--B-env",
+    "tau_c": "--tau-c",
+    "substeps": "--substeps",
+    "decimate": "--decimate",
+    "frequency": "--frequency-hz",
+    "shape": "--shape",
+    "amplitude": "--amplitude",
+    "t0": "--t0",
+    "duration": "--duration",
+    "offset": "--offset",
+}
+
+
+def _renamed(e: InputError, T_s_opt: str = "--T-s") -> InputError:
+    opt = T_s_opt if e.field == "T_s" else _OPTS.get(e.field)
+    return e.renamed(opt) if opt else e
+
+
+def _simulate_batch(run, params: Params, n: int, quiet: bool, samples: int, **kw):
+    """Simulate the ``n`` points in one batch (one XLA call, so no count in
+    between) with a status line while it compiles and runs."""
+    st = Status("simulate", enabled=not quiet)
+    st(f"compiling the kernel and simulating {n} point(s) x {samples} samples...")
+    tr = run(params, **kw)
+    np.asarray(tr.tau_ext_hat)  # wait for the result
+    st.done(f"{n} point(s)")
+    return tr
+
+
 @cli.command()
 @click.argument("sweep", required=False, type=click.Path(dir_okay=False))
-@click.option("--preset", help="Table II environment: soft, medium, hard, hardest.")
-@click.option("--set", "sets", multiple=True, metavar="NAME=VALUE[,VALUE...]", help="Set a parameter (repeatable).")
-@click.option("--shape", default="step", show_default=True, help="Command shape: step, ramp or sine.")
+@click.option("--preset", type=click.Choice(list(PRESETS)), help="Table II environment.")
+@click.option(
+    "--set",
+    "sets",
+    multiple=True,
+    metavar="NAME=VALUE[,VALUE...]",
+    help="Set a parameter (repeatable); a loop field or T_s, as in a sweep file.",
+)
+@click.option("--shape", type=click.Choice(SHAPES), default="step", show_default=True, help="Command shape.")
 @click.option("--amplitude", default=1.0, show_default=True, type=float, help="Command amplitude [N m].")
 @click.option("--t0", default=0.0, show_default=True, type=float, help="Command start [s].")
 @click.option("--duration", default=0.05, show_default=True, type=float, help="Ramp length [s].")
-@click.option("--frequency", default=10.0, show_default=True, type=float, help="Sine frequency [Hz].")
+@click.option(
+    "--frequency-hz",
+    "--frequency",
+    "frequency",
+    cls=AliasOption,
+    hidden_aliases=("--frequency",),
+    default=10.0,
+    show_default=True,
+    type=float,
+    help="Sine frequency [Hz] (2 pi times this in rad/s).",
+)
 @click.option("--offset", default=0.0, show_default=True, type=float, help="Command offset [N m].")
 @click.option("--t-end", default=1.0, show_default=True, type=float, help="Horizon [s].")
 @click.option("--n-steps", default=2000, show_default=True, type=int, help="Grid steps (continuous loop).")
-@click.option("--T-s", "T_s", type=float, help="Sample period [s]: simulate the digital controller.")
-@click.option("--method", default="tustin", show_default=True, help="Observer discretisation (digital).")
+@click.option(
+    "--T-s",
+    "--T_s",
+    "T_s",
+    cls=AliasOption,
+    hidden_aliases=("--T_s",),
+    type=float,
+    help="T_s [s]: sample period; simulate the digital controller (same as --set T_s=...).",
+)
+@click.option(
+    "--method",
+    type=click.Choice(METHODS),
+    default="tustin",
+    show_default=True,
+    help="Observer discretisation (with T_s).",
+)
 @click.option("--i-max", type=float, help="Current limit [A].")
 @click.option("--theta-c", type=float, help="Unilateral contact at this angle [rad].")
 @click.option("--B-env", "B_env", default=0.0, type=float, help="Environment's share of B [N m s/rad].")
 @click.option("--tau-c", default=0.0, type=float, help="Coulomb friction [N m].")
 @click.option("--substeps", default=4, show_default=True, type=int, help="RK4 steps per grid step (nonlinear).")
 @click.option("--decimate", default=1, show_default=True, type=int, help="Keep every N-th sample.")
-@click.option("--out", "out", type=click.Path(dir_okay=False), help="Trajectories: .h5/.hdf5 or .csv.")
+@output_option("Trajectories: netCDF-4 (.nc, .h5, .hdf5) or .csv.", "FILE", aliases=("--out",))
 @click.option("--plot", "plot", type=click.Path(dir_okay=False), help="Fig. 8-style PNG.")
-def simulate(sweep, preset, sets, shape, amplitude, t0, duration, frequency, offset, t_end, n_steps, T_s,
-             method, i_max, theta_c, B_env, tau_c, substeps, decimate, out, plot):  # fmt: skip
+@click.option("--quiet", is_flag=True, help="No progress lines.")
+@click.pass_context
+def simulate(ctx, sweep, preset, sets, shape, amplitude, t0, duration, frequency, offset, t_end, n_steps, T_s,
+             method, i_max, theta_c, B_env, tau_c, substeps, decimate, output, plot, quiet):  # fmt: skip
     """Simulate one point or a handful (SWEEP file or --preset/--set)."""
+    from rtobjax.simulation.files import write_trajectories
     from rtobjax.simulation.nonlinear import Nonlinear
-    from rtobjax.simulation.simulate import Command
+    from rtobjax.simulation.simulate import Command, check_model
     from rtobjax.simulation.simulate import simulate as run
 
-    if not out and not plot:
-        raise InputError("simulate: give --out FILE and/or --plot FILE.png")
-    if out and os.path.splitext(out)[1].lower() not in (".h5", ".hdf5", ".csv"):
-        raise InputError(f"--out: {out!r}: expected a .h5, .hdf5 or .csv file name")
+    if not output and not plot:
+        raise InputError("simulate: give -o/--output FILE and/or --plot FILE.png")
+    if output:
+        file_format(output)
     if plot and not plot.lower().endswith(".png"):
-        raise InputError(f"--plot: {plot!r}: expected a .png file name")
-    vals, n = _points(sweep, preset, sets)
+        raise InputError(f"--plot {plot}: expected a .png file name")
+    vals, n, T_s_set = _points(sweep, preset, sets)
+    T_s_opt = "--T-s"
+    if T_s_set is not None:
+        if T_s is not None and T_s != T_s_set:
+            raise InputError(f"--T-s {T_s:g} and T_s = {T_s_set:g} (--set or the sweep file): choose one")
+        T_s, T_s_opt = T_s_set, "--set T_s"
     params = Params(**{k: np.broadcast_to(v, (n,)).astype(float) for k, v in vals.items()})
     if "J_n" not in vals and "J" in vals:
         params = params._replace(J_n=params.J)
@@ -191,24 +263,37 @@ def simulate(sweep, preset, sets, shape, amplitude, t0, duration, frequency, off
         validate(params)
     except ValueError as e:
         raise InputError(f"--set: {e}") from None
-    try:
-        cmd = Command(shape, amplitude, t0, duration, frequency, offset)
-    except InputError as e:
-        raise e.renamed(f"--{e.field}") from None
     if i_max is not None and not i_max > 0:
         raise InputError(f"--i-max: must be > 0 [A], got {i_max:g}")
-    nl = None
-    if i_max is not None or theta_c is not None or tau_c > 0:
-        nl = Nonlinear(i_max=i_max, theta_c=theta_c, B_env=B_env, tau_c=tau_c, substeps=substeps)
     try:
-        traj = run(params, cmd, t_end=t_end, n_steps=n_steps, T_s=T_s, method=method, nonlinear=nl, decimate=decimate)
+        cmd = Command(shape, amplitude, t0, duration, frequency, offset)
+        nl = None
+        if i_max is not None or theta_c is not None or tau_c != 0:
+            nl = Nonlinear(i_max=i_max, theta_c=theta_c, B_env=B_env, tau_c=tau_c, substeps=substeps)
+        grid = check_model(t_end, n_steps, T_s, method, nl)
+        if isinstance(decimate, bool) or decimate < 1:
+            raise InputError(f"must be an integer >= 1, got {decimate!r}", field="decimate")
     except InputError as e:
-        opt = {"T_s": "--T-s", "t_end": "--t-end", "n_steps": "--n-steps", "method": "--method"}.get(e.field)
-        raise (e.renamed(opt) if opt else e) from None
-    if out:
-        _write(out, traj, params, n)
-        click.echo(f"wrote {out} ({n} point(s) x {len(traj.t)} samples)")
+        raise _renamed(e, T_s_opt) from None
+    samples = len(range(0, grid.n_steps + 1, decimate))
+    kw = {"t_end": t_end, "n_steps": n_steps, "T_s": T_s, "method": method, "nonlinear": nl, "decimate": decimate}
+    try:
+        traj = _simulate_batch(run, params, n, quiet, samples, command=cmd, **kw)
+    except InputError as e:
+        raise _renamed(e, T_s_opt) from None
+    if output:
+        write_trajectories(
+            make_parent(output),
+            traj,
+            params,
+            command=cmd,
+            T_s=T_s,
+            method=method,
+            nonlinear=nl,
+            history=_history(ctx),
+        )
+        wrote(output, f"{n} point(s) x {len(traj.t)} samples")
     if plot:
         kind = f"digital, T_s={T_s:g} s" if T_s else ("nonlinear" if nl else "continuous")
-        plot_trajectories(plot, traj, vals, n, title=f"Force response ({kind})")
-        click.echo(f"wrote {plot}")
+        plot_trajectories(make_parent(plot, "--plot"), traj, vals, n, title=f"Force response ({kind})")
+        wrote(plot)

@@ -16,7 +16,7 @@ from rtobjax.errors import InputError
 @click.option("-o", "--output", "output", required=True, metavar="ATLAS.h5", help="Atlas to write.")
 @click.option("--resume", is_flag=True, help="Continue an interrupted run of the same sweep.")
 @click.option("--force", is_flag=True, help="Overwrite an existing atlas or interrupted run.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option("--quiet", is_flag=True, help="No progress lines.")
 @click.option(
     "--distributed",
     is_flag=True,
@@ -59,6 +59,7 @@ def sweep(
         share = _init_distributed(coordinator, num_processes, process_id)
     label = spec.name if share is None else f"{spec.name} [process {share[0]}/{share[1]}]"
     prog = None if quiet else _LazyProgress(label)
+    _make_parent(output)
     run_sweep(spec, output, resume=resume, force=force, progress=prog, share=share)
     if share is not None and share[1] > 1:
         if share[0] != 0 or no_merge:
@@ -67,9 +68,17 @@ def sweep(
             return
         parts = wait_for_parts(output, share[1], merge_timeout)
         merge_parts(parts, output, force=force)
-    if not quiet:
-        size = Path(output).stat().st_size / 1e6
-        click.echo(f"wrote {output} ({spec.size:,} points, {size:.1f} MB)", err=True)
+    size = Path(output).stat().st_size / 1e6  # "wrote" even with --quiet (it silences progress)
+    click.echo(f"wrote {output} ({spec.size:,} points, {size:.1f} MB)", err=True)
+
+
+def _make_parent(output):
+    """Create the missing parent folders of ``-o`` (as users expect of an output path)."""
+    parent = Path(output).parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--output {output}: cannot create folder {parent} ({e.strerror or e})") from None
 
 
 def _init_distributed(coordinator, num_processes, process_id):

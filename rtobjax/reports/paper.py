@@ -1,7 +1,8 @@
 """``rtobjax paper``: the paper's study end to end.
 
-1. Runs the four shipped sweeps of Figs. 4-7 (``sweeps/paper_fig*.toml``)
-   into atlases ``OUT/atlases/fig*.h5``.
+1. Runs the four shipped sweeps of Figs. 4-7 (``sweeps/paper_fig*.toml``,
+   installed as the package data ``rtobjax._sweeps``) into atlases
+   ``OUT/atlases/fig*.h5``.
 2. Draws, per environment, the paper's figure (3-D surfaces of f1 coloured by
    the paper's criterion), the truth beside it (coloured by full
    Routh-Hurwitz, f1 > 0 but unstable in red) and the top view of the truth
@@ -10,11 +11,11 @@
    :func:`rtobjax.simulate.simulate` (continuous linear loop, exact
    first-order-hold discretisation) and draws them, each curve labelled with
    the verdict of its closed-loop poles.
-4. Writes ``OUT/REPORT.md``: every figure with a sentence of what it shows and
-   the numbers behind it, all computed from the atlases and simulations of
-   this run; then the design guidelines of
-   :func:`rtobjax.guidelines.guidelines_markdown` (the hook
-   :func:`guidelines_section`), when that module is importable.
+4. Writes the design guidelines of the four atlases, ``OUT/GUIDELINES.md``
+   and ``OUT/guidelines.json`` (:func:`write_guidelines`: what
+   ``rtobjax guidelines`` writes), and ``OUT/REPORT.md``: every figure with a
+   sentence of what it shows and the numbers behind it, all computed from the
+   atlases and simulations of this run, then the guidelines section.
 
 Grid size: the shipped sweeps have 151 x 151 points in g_d x g_r. For quick
 runs (tests, previews) ``grid=N`` (CLI ``--grid N``, or the environment
@@ -42,7 +43,15 @@ import numpy as np
 
 from rtobjax.errors import InputError
 
-__all__ = ["ENVIRONMENTS", "SCENARIOS", "run_paper", "guidelines_section", "paper_sweep", "time_domain"]
+__all__ = [
+    "ENVIRONMENTS",
+    "SCENARIOS",
+    "run_paper",
+    "guidelines_section",
+    "write_guidelines",
+    "paper_sweep",
+    "time_domain",
+]
 
 #: (figure key, environment, sweep file, paper figure name)
 ENVIRONMENTS = [
@@ -68,14 +77,19 @@ T_END, N_STEPS = 1.0, 4000
 _GRID_ENV = "RTOBJAX_PAPER_GRID"
 
 
-def _sweeps_dir() -> Path:
-    here = Path(__file__).resolve().parents[2] / "sweeps"
-    if here.is_dir():
-        return here
-    cwd = Path.cwd() / "sweeps"
-    if cwd.is_dir():
-        return cwd
-    raise InputError(f"the paper's sweep files are not found (looked in {here} and {cwd})")
+def _sweeps_dir():
+    """The shipped sweep files: the package data ``rtobjax._sweeps``, which
+    setup.py maps onto the repository's ``sweeps/`` folder (a
+    :class:`importlib.resources.abc.Traversable`, a :class:`Path` on disk)."""
+    from importlib import resources
+
+    try:
+        return resources.files("rtobjax._sweeps")
+    except ModuleNotFoundError:
+        raise InputError(
+            "the paper's sweep files are not installed (no package rtobjax._sweeps): "
+            "reinstall rtobjax (pip install . or pip install -e .)"
+        ) from None
 
 
 def _grid(grid) -> int | None:
@@ -97,22 +111,28 @@ def paper_sweep(filename: str, grid: int | None = None):
     ``grid`` when given."""
     from rtobjax.sweeping.spec import parse_sweep
 
-    path = _sweeps_dir() / filename
-    text = path.read_text()
+    root = _sweeps_dir()
+    path = root / filename
+    if not path.is_file():
+        raise InputError(f"{filename}: not among the installed sweep files ({root})")
+    text = path.read_text(encoding="utf-8")
     if grid is not None:
         pat = re.compile(r"^(\s*g_[dr]\s*=\s*\{\s*geomspace\s*=\s*\[[^,\]]+,[^,\]]+,\s*)(\d+)(\s*\])", re.M)
         text, n = pat.subn(lambda m: f"{m.group(1)}{grid}{m.group(3)}", text)
         if n != 2:
             raise InputError(f"{path}: expected geomspace g_d and g_r axes to resize, found {n}")
-    return parse_sweep(text, source=str(path), default_name=path.stem)
+    return parse_sweep(text, source=str(path), default_name=Path(filename).stem)
 
 
-def _progress(enabled, total, label):
+def _progress(enabled, total, label, unit="points", compiling="compiling the kernel..."):
+    """A progress line (:class:`rtobjax.sweeping.engine.Progress`) counting
+    ``unit``, with the ``compiling`` status until the first count; None when
+    not ``enabled``."""
     if not enabled:
         return None
     from rtobjax.sweeping.engine import Progress
 
-    return Progress(total, label)
+    return Progress(total, label, unit=unit, compiling=compiling)
 
 
 # ------------------------------------------------------------ atlas numbers
@@ -164,7 +184,9 @@ class Run:
 
 def time_domain(params_list, progress=None):
     """Simulate each dict of Params fields (one batch) with a unit step;
-    returns ``(t, tau_ext_hat[n_runs, n_t], analyze results)``."""
+    returns ``(t, tau_ext_hat[n_runs, n_t], analyze results)``.
+    ``progress``: a :class:`rtobjax.sweeping.engine.Status`, told while the
+    batch compiles and runs (one XLA call: no count in between)."""
     from rtobjax.loops.rigid.params import Params
     from rtobjax.loops.rigid.stability import analyze
     from rtobjax.simulation.simulate import Command, simulate
@@ -172,9 +194,15 @@ def time_domain(params_list, progress=None):
     fields = sorted({k for p in params_list for k in p})
     batch = {k: np.array([p.get(k, NOMINAL.get(k)) for p in params_list], dtype=np.float64) for k in fields}
     P = Params(**batch)
+    n = len(params_list)
+    if progress:
+        progress(f"compiling the kernel and simulating {n} step responses x {N_STEPS + 1} samples...")
     tr = simulate(P, Command(shape="step", amplitude=1.0), t_end=T_END, n_steps=N_STEPS)
+    y = np.asarray(tr.tau_ext_hat)
     res = analyze(P)
-    return np.asarray(tr.t), np.asarray(tr.tau_ext_hat), {k: np.asarray(v) for k, v in res.items()}
+    if progress:
+        progress.done(f"{n} runs")
+    return np.asarray(tr.t), y, {k: np.asarray(v) for k, v in res.items()}
 
 
 def _fig9_choices(atlas_fig4):
@@ -232,7 +260,7 @@ def _fmt_params(p):
 
 def guidelines_section(atlas_paths) -> str | None:
     """The hook for the design guidelines: Markdown from
-    :func:`rtobjax.guidelines.guidelines_markdown` (atlas paths in, Markdown
+    :func:`rtobjax.reports.guidelines.guidelines_markdown` (atlas paths in, Markdown
     out), or None when that module or function does not exist."""
     try:
         from rtobjax.reports import guidelines
@@ -242,6 +270,33 @@ def guidelines_section(atlas_paths) -> str | None:
     if fn is None:
         return None
     return fn([str(p) for p in atlas_paths], level=2)
+
+
+#: written by :func:`write_guidelines` into the output folder
+GUIDELINES_FILES = ("GUIDELINES.md", "guidelines.json")
+
+
+def write_guidelines(atlas_paths, out) -> str:
+    """Write ``out/GUIDELINES.md`` and ``out/guidelines.json``, what
+    ``rtobjax guidelines ATLAS... --md GUIDELINES.md --json guidelines.json``
+    writes with its default options; returns the Markdown (REPORT.md's
+    guidelines section)."""
+    from rtobjax.reports.guidelines import guidelines, to_markdown
+    from rtobjax.sweeping.atlas import open_atlas
+
+    opened = []
+    try:
+        for p in atlas_paths:
+            opened.append(open_atlas(str(p)))
+        g = guidelines(opened)
+        md, js = to_markdown(g, level=2), g.to_json()
+    finally:
+        for a in opened:
+            a.close()
+    out = Path(out)
+    (out / GUIDELINES_FILES[0]).write_text(md, encoding="utf-8")
+    (out / GUIDELINES_FILES[1]).write_text(js + "\n", encoding="utf-8")
+    return md
 
 
 def run_paper(
@@ -267,7 +322,7 @@ def run_paper(
     try:
         (out / "atlases").mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise InputError(f"--out {out}: cannot create the folder ({e.strerror})") from None
+        raise InputError(f"--output {out}: cannot create the folder ({e.strerror})") from None
     envs = ENVIRONMENTS
     if only is not None:
         bad = [k for k in only if k not in {e[0] for e in ENVIRONMENTS}]
@@ -290,7 +345,7 @@ def run_paper(
     t0 = time.perf_counter()
     numbers = {}
     n_fig = 3 * len(specs) + 1
-    bar = _progress(progress, n_fig, "figures")
+    bar = _progress(progress, n_fig, "figures", unit="figures", compiling=None)
     done = 0
 
     def emit(fig, stem):
@@ -322,9 +377,11 @@ def run_paper(
     gl = None
     gl_err = None
     try:
-        gl = guidelines_section([paths[k] for k, *_ in specs])
+        gl = write_guidelines([paths[k] for k, *_ in specs], out)
     except Exception as e:  # noqa: BLE001 - another module's failure must not lose the figures
         gl_err = f"{type(e).__name__}: {' '.join(str(e).split())[:300]}"
+        for name in GUIDELINES_FILES:  # no stale guidelines from an earlier run beside this report
+            (out / name).unlink(missing_ok=True)
     timings["guidelines"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     text = _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf)
@@ -412,10 +469,10 @@ def _time_domain_all(fig4_path, out, pdf, progress):
         l9.append(f"g_d = 300, g_r = {gr9:.4g}")
     groups.append(("fig9", "Fig. 9: the high-inertia loop restabilised by changing g_d or g_r alone", None, p9, l9))
     allp = [p for g in groups for p in g[3]]
-    bar = _progress(progress, 1, "time domain")
-    t, y, res = time_domain(allp)
-    if bar:
-        bar(1, 1)
+    from rtobjax.sweeping.engine import Status
+
+    t, y, res = time_domain(allp, progress=Status("time domain") if progress else None)
+    fig_bar = _progress(progress, len(groups), "time-domain figures", unit="figures", compiling=None)
     k = 0
     td = []
     for key, title, name, plist, labels in groups:
@@ -442,6 +499,8 @@ def _time_domain_all(fig4_path, out, pdf, progress):
             fig2 = _td_figure(f"{title}\n{_fmt_params(fixed)}", runs)
             save(fig2, out / f"{key}.pdf")
         td.append((key, title, fixed, runs))
+        if fig_bar:
+            fig_bar(len(td), len(groups))
     return td
 
 
@@ -559,13 +618,14 @@ def _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf) -> str:
         L.append("Fixed: " + _fmt_params(fixed) + ". " + "; ".join(parts) + ".\n")
     if gl_err:
         L.append("## Design guidelines\n")
-        L.append(f"The guidelines section (`rtobjax.guidelines.guidelines_markdown`) failed: `{gl_err}`.\n")
+        L.append(f"The guidelines (`rtobjax.reports.paper.write_guidelines`) failed: `{gl_err}`.\n")
     elif gl:
         L.append(gl.rstrip() + "\n")
     L.append("## Files\n")
     L.append(
         "`atlases/fig*.h5`: the four atlases (open with `rtobjax.open_atlas` or `rtobjax info`); "
         "`*_paper.png`, `*_truth.png`, `*_maps.png`: Figs. 4-7; `fig8[abc].png`, `fig9.png`: time domain"
+        + ("" if gl_err else "; `GUIDELINES.md`, `guidelines.json`: the design guidelines (`rtobjax guidelines`)")
         + ("; PDFs beside each PNG" if pdf else "")
         + ". Redraw any atlas with e.g. "
         "`rtobjax plot atlases/fig4_soft.h5 --metric spectral_abscissa --where J=0.0072 --where K_p=400 "
