@@ -34,12 +34,12 @@ def test_h5_csv_and_plot(tmp_path):
         "--n-steps",
         "500",
     ]
-    main([*args, "--out", str(h5), "--plot", str(png)])
-    main([*args, "--out", str(csv), "--decimate", "5"])
+    main([*args, "-o", str(h5), "--plot", str(png)])
+    main([*args, "--out", str(csv), "--decimate", "5"])  # the old spelling still works
     ref = simulate(r.Params.preset("hard", J=0.0072, K_p=np.array([0.1, 400.0])), t_end=0.5, n_steps=500)
     with h5py.File(h5) as f:
         np.testing.assert_allclose(f["tau_ext_hat"][:], np.asarray(ref.tau_ext_hat), rtol=1e-12)
-        np.testing.assert_array_equal(f["params/K_p"][:], [0.1, 400.0])
+        np.testing.assert_array_equal(f["K_p"][:], [0.1, 400.0])
     data = np.genfromtxt(csv, delimiter=",", names=True)
     assert len(data) == 2 * 101
     np.testing.assert_allclose(data["tau_ext_hat"][101:], np.asarray(ref.tau_ext_hat)[1, ::5], rtol=1e-12)
@@ -66,7 +66,8 @@ def test_digital_and_nonlinear(tmp_path):
         ]
     )
     with h5py.File(out) as f:
-        assert f["t"].shape == (1001,) and np.max(np.abs(f["i"][:])) <= 5.0
+        assert f["time"].shape == (1001,) and np.max(np.abs(f["i"][:])) <= 5.0
+        assert f["T_s"][()] == 1e-4 and f["i_max"][()] == 5.0
     main(
         [
             "simulate",
@@ -96,11 +97,21 @@ def test_digital_and_nonlinear(tmp_path):
         (["--set", "Q=1"], "Q"),
         (["--method", "euler", "--T-s", "1e-3"], "--method"),
         (["--t-end", "0"], "--t-end"),
+        (["--preset", "squishy"], "--preset"),
+        (["--set", "T_s=1e-4,2e-4"], "T_s"),
+        (["--set", "T_s=-1"], "--set T_s"),
+        (["--set", "T_s=1e-4", "--T-s", "2e-4"], "--T-s"),
+        (["--shape", "sine", "--frequency-hz", "0"], "--frequency-hz"),
+        (["--tau-c", "-1"], "--tau-c"),
+        (["--theta-c", "0.01", "--B-env", "-1"], "--B-env"),
+        (["--decimate", "0"], "--decimate"),
+        (["--plot", "x.jpg"], "--plot"),
+        (["-o", "x.txt"], "--output"),
     ],
 )
 def test_bad_input_one_line_exit_2_no_file(tmp_path, capsys, extra, option):
-    out = tmp_path / "x.h5"
-    code, cap = _run(["simulate", "--preset", "soft", "--out", str(out), *extra], capsys)
+    out = tmp_path / "sub" / "x.h5"
+    code, cap = _run(["simulate", "--preset", "soft", "--t-end", "0.05", "-o", str(out), *extra], capsys)
     assert code == 2
     lines = cap.err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("rtobjax: error:") and option in lines[0], cap.err

@@ -5,8 +5,9 @@ arrays read from one) and returns a :class:`matplotlib.figure.Figure`;
 nothing is computed about the loop here beyond classifying verdicts.
 
 - :func:`plot_map`: a 2-D map of any metric over two chosen axes, the other
-  axes fixed by ``where={name: value}`` (nearest coordinate; an axis left
-  out takes its first value), the stability boundary (``stable``, full
+  axes fixed by ``where={name: value}`` (the nearest coordinate, or with
+  ``nearest=False`` exactly a grid value; an axis left out takes its first
+  value), the stability boundary (``stable``, full
   Routh-Hurwitz) drawn solid and the paper's boundary ``f1 = 0`` dashed;
   ``surface=True`` draws a 3-D surface instead.
 - :func:`plot_facets`: small multiples of :func:`plot_map` over a third axis,
@@ -51,6 +52,8 @@ __all__ = [
     "COLORS",
     "Slice",
     "slice2d",
+    "grid_index",
+    "grid_match",
     "verdict_classes",
     "plot_map",
     "plot_facets",
@@ -149,9 +152,77 @@ class Slice:
     extra: dict = field(default_factory=dict)
 
 
-def check_request(atlas, metric: str, x: str, y: str, where: Mapping[str, float] | None = None, facet=None):
+#: relative tolerance within which a ``where`` value is a grid value: values
+#: printed with 6 significant digits (``rtobjax info``, the error messages) match
+GRID_RTOL = 5e-6
+
+
+def _grid_text(ax: np.ndarray, value: float, limit: int = 20) -> str:
+    """The grid values of an axis for an error message: all of them up to
+    ``limit``, else the ends and the two around ``value``."""
+    sa = np.sort(np.asarray(ax, dtype=np.float64))
+    txt = [f"{v:.6g}" for v in sa]
+    if len(txt) <= limit:
+        return ", ".join(txt)
+    i = int(np.clip(np.searchsorted(sa, value), 1, len(sa) - 1))
+    near = txt[max(i - 1, 3) : min(i + 1, len(txt) - 3)]
+    parts = [", ".join(txt[:3]), *([", ".join(near)] if near else []), ", ".join(txt[-3:])]
+    return " ... ".join(parts) + f" ({len(txt)} values)"
+
+
+def grid_match(ax, value: float) -> int | None:
+    """Index of the grid value of ``ax`` equal to ``value`` within
+    :data:`GRID_RTOL` (or 1e-12 of the axis span, for 0); None when off the grid."""
+    ax = np.asarray(ax, dtype=np.float64)
+    if ax.size == 0 or not np.isfinite(value):
+        return None
+    i = int(np.argmin(np.abs(ax - value)))
+    span = max(float(ax.max() - ax.min()), float(np.abs(ax).max()), 1e-300)
+    d = abs(ax[i] - value)
+    return i if d <= GRID_RTOL * max(abs(ax[i]), abs(value)) or d <= 1e-12 * span else None
+
+
+def grid_index(atlas, name: str, value: float, nearest: bool = False, opt: str = "--where") -> int:
+    """Index of ``value`` on the axis ``name`` of ``atlas``: a grid value
+    (within :data:`GRID_RTOL`) or, with ``nearest``, the nearest one inside the
+    axis' range. One-line InputError naming ``opt`` and listing the grid
+    values otherwise."""
+    if name not in atlas.axes:
+        raise InputError(f"{atlas.path}: {opt} {name}: {name!r} is not an axis (axes: {', '.join(atlas.axes)})")
+    ax = np.asarray(atlas.axes[name], dtype=np.float64)
+    value = float(value)
+    i = grid_match(ax, value)
+    if i is not None:
+        return i
+    lo, hi = float(ax.min()), float(ax.max())
+    span = max(hi - lo, abs(hi), 1e-300)
+    i = int(np.argmin(np.abs(ax - value)))
+    if not (lo - 1e-9 * span <= value <= hi + 1e-9 * span):
+        raise InputError(
+            f"{atlas.path}: {opt} {name}={value:g} is outside the axis range [{lo:g}, {hi:g}] "
+            f"(grid: {_grid_text(ax, value)})"
+        )
+    if nearest:
+        return i
+    raise InputError(
+        f"{atlas.path}: {opt} {name}={value:g} is not a grid value of {name} (grid: {_grid_text(ax, value)}); "
+        f"give one of them, or add --nearest to use the nearest ({ax[i]:.6g})"
+    )
+
+
+def check_request(
+    atlas,
+    metric: str,
+    x: str,
+    y: str,
+    where: Mapping[str, float] | None = None,
+    facet=None,
+    nearest: bool = True,
+):
     """Validate a plot request against ``atlas`` (one-line InputError naming
-    the bad metric / axis / value); returns the index of every non-plotted axis."""
+    the bad metric / axis / value); returns the index of every non-plotted axis.
+    ``where`` values: the nearest grid value (``nearest``, the default) or
+    exactly a grid value (:func:`grid_index`)."""
     if metric not in atlas.metrics:
         raise InputError(f"{atlas.path}: no metric {metric!r} (has {', '.join(atlas.metrics)})")
     where = dict(where or {})
@@ -165,10 +236,9 @@ def check_request(atlas, metric: str, x: str, y: str, where: Mapping[str, float]
         raise InputError(f"{atlas.path}: --x, --y and --facet must be different axes (got {', '.join(plotted)})")
     idx = {}
     for name, value in where.items():
-        i = atlas.nearest(name, float(value))  # InputError: unknown axis / out of range
         if name in plotted:
             raise InputError(f"{atlas.path}: --where {name}: {name} is a plotted axis; it cannot be fixed")
-        idx[name] = i
+        idx[name] = grid_index(atlas, name, value, nearest=nearest)
     for name in atlas.axes:
         if name not in plotted and name not in idx:
             idx[name] = 0
@@ -189,9 +259,12 @@ def _cut(atlas, metric, x, y, idx):
     return z
 
 
-def slice2d(atlas, metric: str, x: str, y: str, where: Mapping[str, float] | None = None, _idx=None) -> Slice:
-    """The cut of ``metric`` over axes ``x`` (columns) and ``y`` (rows)."""
-    idx = check_request(atlas, metric, x, y, where) if _idx is None else _idx
+def slice2d(
+    atlas, metric: str, x: str, y: str, where: Mapping[str, float] | None = None, _idx=None, nearest: bool = True
+) -> Slice:
+    """The cut of ``metric`` over axes ``x`` (columns) and ``y`` (rows), the
+    other axes at ``where`` (:func:`check_request`)."""
+    idx = check_request(atlas, metric, x, y, where, nearest=nearest) if _idx is None else _idx
     z = _cut(atlas, metric, x, y, idx)
     d = atlas.dataset(metric)
     unit = str(d.attrs.get("units", ""))
@@ -481,10 +554,12 @@ def plot_map(
     size_px: tuple[int, int] = (1200, 900),
     dpi: int = 150,
     title: str | None = None,
+    nearest: bool = True,
 ) -> Figure:
     """A 2-D map (or ``surface=True``: a 3-D surface) of ``metric`` over ``x``
-    and ``y`` with the other axes at ``where`` (nearest coordinate)."""
-    s = slice2d(atlas, metric, x, y, where)
+    and ``y`` with the other axes at ``where`` (the nearest coordinate; with
+    ``nearest=False`` a grid value or an InputError)."""
+    s = slice2d(atlas, metric, x, y, where, nearest=nearest)
     sc = _scale(metric, s.kind, [s.z])
     fig = _new_fig(size_px, dpi, layout="constrained")
     if surface:
@@ -534,10 +609,11 @@ def plot_facets(
     dpi: int = 150,
     max_panels: int = 16,
     title: str | None = None,
+    nearest: bool = True,
 ) -> Figure:
     """Small multiples of :func:`plot_map` over the values of ``facet`` (at most
     ``max_panels``, evenly picked), sharing one colour scale."""
-    idx = check_request(atlas, metric, x, y, where, facet=facet)
+    idx = check_request(atlas, metric, x, y, where, facet=facet, nearest=nearest)
     vals = atlas.axes[facet]
     picks = np.unique(np.round(np.linspace(0, len(vals) - 1, min(len(vals), max_panels))).astype(int))
     slices = []

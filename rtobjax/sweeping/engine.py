@@ -277,38 +277,111 @@ def metric_kinds(spec: SweepSpec) -> dict[str, str]:
 
 
 class Progress:
-    """Progress line on stderr: percentage, points/s and ETA (a new line every
-    few seconds when stderr is not a terminal, so logs stay readable)."""
+    """Progress line on stderr: percentage, ``done/total unit``, rate and ETA (a
+    new line every few seconds when stderr is not a terminal, so logs stay
+    readable).
 
-    def __init__(self, total: int, label: str = "sweep", stream=None, done: int = 0):
+    ``compiling``: a status shown until the first count arrives (the first
+    chunk of a sweep compiles the kernel), so that no 0 % line with an ETA that
+    includes compile time is printed; the rate and the ETA are then measured
+    from that first count on. ``None`` for work without compilation (figures).
+    """
+
+    def __init__(
+        self,
+        total: int,
+        label: str = "sweep",
+        stream=None,
+        done: int = 0,
+        unit: str = "points",
+        compiling: str | None = "compiling the kernel...",
+    ):
         import sys
 
-        self.total, self.label = total, label
+        self.total, self.label, self.unit = total, label, unit
         self.stream = stream or sys.stderr
         self.tty = getattr(self.stream, "isatty", lambda: False)()
-        self.t0 = time.perf_counter()
+        self.t0 = self.t_start = time.perf_counter()
         self.start_done = done
         self.last = 0.0
-        self(done, total)
+        self.width = 0
+        self.compiling = bool(compiling) and done < total
+        if self.compiling:
+            self._write(f"{label}: {compiling}", final=False)
+        else:
+            self(done, total)
+
+    def _write(self, line: str, final: bool):
+        if self.tty:
+            pad = " " * max(0, self.width - len(line))
+            self.stream.write("\r" + line + pad + ("\n" if final else ""))
+            self.width = 0 if final else len(line)
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
 
     def __call__(self, done: int, total: int):
         now = time.perf_counter()
         final = done >= total
-        if not final and now - self.last < (0.2 if self.tty else 5.0):
+        first = False
+        if self.compiling:
+            if done <= self.start_done and not final:
+                return
+            # the first count: compiling is over; measure the rate from here
+            self.compiling, first = False, True
+            note = f" (compiled and ran the first part in {now - self.t0:.1f} s)"
+            self.t0, self.start_done = now, done
+        if not (final or first) and now - self.last < (0.2 if self.tty else 5.0):
             return
         self.last = now
         el = now - self.t0
-        rate = (done - self.start_done) / el if el > 0 else 0.0
+        rate = (done - self.start_done) / el if el > 0 and done > self.start_done else float("nan")
         eta = (total - done) / rate if rate > 0 else float("nan")
         frac = done / total if total else 1.0
         bar = "#" * int(30 * frac)
-        eta_s = time.strftime("%H:%M:%S", time.gmtime(eta)) if np.isfinite(eta) else "--:--:--"
-        line = f"{self.label} [{bar:<30}] {100 * frac:5.1f}% {done:.3g}/{total:.3g} pts {rate:.3g} pts/s ETA {eta_s}"
+        line = f"{self.label} [{bar:<30}] {100 * frac:5.1f}% {_count(done)}/{_count(total)} {self.unit}"
+        if final:
+            line += f" in {now - self.t_start:.1f} s"
+        elif np.isfinite(eta):  # no rate yet (the first count): no ETA
+            line += f" {rate:.3g} {self.unit}/s ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}"
+        if first and not final:
+            line += note
+        self._write(line, final)
+
+
+def _count(n) -> str:
+    return f"{int(n)}" if float(n).is_integer() and abs(n) < 100000 else f"{n:.3g}"
+
+
+class Status:
+    """One status line on stderr for work without a count (compiling a
+    kernel): ``label: text...``, then ``label: done in X s`` (on a terminal the
+    line is rewritten in place). Disabled: does nothing."""
+
+    def __init__(self, label: str, enabled: bool = True, stream=None):
+        import sys
+
+        self.label, self.enabled = label, enabled
+        self.stream = stream or sys.stderr
+        self.tty = getattr(self.stream, "isatty", lambda: False)()
+        self.t0 = time.perf_counter()
+        self.width = 0
+
+    def __call__(self, text: str, final: bool = False) -> None:
+        if not self.enabled:
+            return
+        line = f"{self.label}: {text}"
         if self.tty:
-            self.stream.write("\r" + line + ("\n" if final else ""))
+            pad = " " * max(0, self.width - len(line))
+            self.stream.write("\r" + line + pad + ("\n" if final else ""))
+            self.width = 0 if final else len(line)
         else:
             self.stream.write(line + "\n")
         self.stream.flush()
+
+    def done(self, text: str = "") -> None:
+        el = time.perf_counter() - self.t0
+        self(f"{text + ', ' if text else ''}done in {el:.1f} s", final=True)
 
 
 def check_float32(spec: SweepSpec, n: int = 8192, seed: int = 0) -> dict:
