@@ -84,8 +84,8 @@ RULES: dict[str, Rule] = {
     ),
     ".venv/bin/pip install -e '.[test]'": Rule(None, "installing is CI's own step"),
     ".venv/bin/python -m pytest": Rule(None, "the test suite itself: CI runs it, from inside it would recurse"),
-    ".venv/bin/rtobjax paper --out results/paper": Rule(
-        ".venv/bin/rtobjax paper --out results/paper --grid 5 --quiet",
+    ".venv/bin/rtobjax paper -o results/paper": Rule(
+        ".venv/bin/rtobjax paper -o results/paper --grid 5 --quiet",
         "the 151 x 151 grid takes ~1 min on 2 cores; --grid 5 runs every step of the job",
         writes=tuple(f"results/paper/{f}" for f in (*_PAPER_OUT, *_PAPER_FIGS, *_PAPER_ATLASES)),
     ),
@@ -96,10 +96,10 @@ RULES: dict[str, Rule] = {
     "rtobjax plot hard.h5 --metric spectral_abscissa --x g_d --y g_r --where J=0.0072 --where K_p=400 -o map.png": (
         Rule()
     ),
-    "rtobjax guidelines results/paper/atlases/*.h5 --md GUIDELINES.md --json guidelines.json": Rule(
+    "rtobjax guidelines results/paper/atlases/*.h5 -o GUIDELINES.md --json guidelines.json": Rule(
         check=_same_guidelines_as_the_paper_job
     ),
-    "rtobjax simulate --preset hard --set K_p=400,1000 --out step.h5 --plot step.png": Rule(),
+    "rtobjax simulate --preset hard --set K_p=400,1000 -o step.h5 --plot step.png": Rule(),
     "rtobjax bench": Rule(
         "rtobjax bench core --quick",
         "all sections at full size take many minutes; test_readme_bench_every_section (slow) runs them --quick",
@@ -110,8 +110,8 @@ RULES: dict[str, Rule] = {
         prepare=_tiny_large_sweep,
         check=_large_atlas_is_whole,
     ),
-    "rtobjax simulate --preset hard --set J=0.0072 --set K_p=0.1,400 --out traj.h5 --plot fig8.png": Rule(),
-    "rtobjax guidelines A.h5 [B.h5 ...] [--md OUT.md] [--json OUT.json] [--kp-factor 2] [--min-bandwidth X] "
+    "rtobjax simulate --preset hard --set J=0.0072 --set K_p=0.1,400 -o traj.h5 --plot fig8.png": Rule(),
+    "rtobjax guidelines A.h5 [B.h5 ...] [-o OUT.md] [--json OUT.json] [--kp-factor 2] [--min-bandwidth X] "
     "[--max-cutoff G]": Rule(
         "rtobjax guidelines results/paper/atlases/fig4_soft.h5 results/paper/atlases/fig6_hard.h5 "
         "--md OUT.md --json OUT.json --kp-factor 2 --min-bandwidth 100 --max-cutoff 1000",
