@@ -20,6 +20,7 @@ SECTIONS: dict[str, str] = {
     "gpu": ".gpu",
     "sim": ".sim",
     "loops": ".loops",
+    "kernels": ".kernels",
 }
 
 
