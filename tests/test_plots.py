@@ -226,3 +226,13 @@ def test_cli_plot_missing_atlas(tmp_path, capsys):
     out = tmp_path / "x.png"
     code, err = _run(["plot", str(tmp_path / "none.h5"), "-o", str(out)], capsys)
     assert code == 2 and "no such atlas file" in err and not out.exists()
+
+
+def test_titles_carry_units_and_typeset_any_loop_field():
+    from rtobjax.reports.plots import label, value_text
+
+    assert value_text("K_s", 100.0, "N m rad-1") == "$K_{s}$ = 100 N m rad$^{-1}$"
+    assert value_text("K_env", 1000.0, "N m rad-1") == "$K_{env}$ = 1000 N m rad$^{-1}$"
+    assert value_text("T_d", 0.001, "s") == "$T_{d}$ = 0.001 s"
+    assert label("spectral_abscissa", "s-1") == "spectral abscissa [s$^{-1}$]"
+    assert label("w_i", "rad s-1") == "$w_{i}$ [rad s$^{-1}$]"

@@ -99,11 +99,27 @@ def _unit_tex(u: str) -> str:
     return re.sub(r"\b([A-Za-z]+)(-?\d+)\b", lambda m: f"{m.group(1)}$^{{{m.group(2)}}}$", u)
 
 
+def pretty(name: str) -> str:
+    """Typeset name of a parameter or metric: the table above, else a symbol
+    with a short base and a subscript (``K_s`` -> ``$K_{s}$``, ``w_i``), else
+    the name with spaces (``spectral abscissa``)."""
+    if name in _PRETTY:
+        return _PRETTY[name]
+    m = re.fullmatch(r"([A-Za-z]{1,2})_([A-Za-z0-9]+)", name)
+    return rf"${m.group(1)}_{{{m.group(2)}}}$" if m else name.replace("_", " ")
+
+
 def label(name: str, unit: str = "") -> str:
     """``pretty name [unit]`` for an axis or colour bar."""
     u = _unit_tex(unit)
-    p = _PRETTY.get(name, name.replace("_", " "))
+    p = pretty(name)
     return f"{p} [{u}]" if u else p
+
+
+def value_text(name: str, value: float, unit: str = "") -> str:
+    """``name = value unit`` for titles (``$K_{env}$ = 1000 N m rad$^{-1}$``)."""
+    u = _unit_tex(unit)
+    return f"{pretty(name)} = {_fmt(value)}" + (f" {u}" if u else "")
 
 
 def _fmt(v: float) -> str:
@@ -423,7 +439,7 @@ def _log_fmt(t, _pos=None):
 
 
 def _fixed_text(fixed: Mapping[str, float], units: Mapping[str, str]) -> str:
-    return ", ".join(f"{_PRETTY.get(k, k)} = {_fmt(v)}" for k, v in fixed.items())
+    return ", ".join(value_text(k, v, units.get(k, "")) for k, v in fixed.items())
 
 
 # ----------------------------------------------------------------- 2-D maps
@@ -521,7 +537,7 @@ def _draw_surface(ax, s: Slice, sc: _Scale, boundary=True, stride=1):
     ax.set_xlabel(label(s.x, _axis_unit(s.x)), labelpad=6)
     ax.set_ylabel(label(s.y, _axis_unit(s.y)), labelpad=6)
     ax.zaxis.set_rotate_label(False)
-    ax.set_zlabel(_PRETTY.get(s.metric, s.metric.replace("_", " ")), labelpad=8, rotation=0)
+    ax.set_zlabel(pretty(s.metric), labelpad=8, rotation=0)
     ax.view_init(elev=28, azim=-125)
     sm = plt.cm.ScalarMappable(norm=sc.norm, cmap=sc.cmap)
     return sm
@@ -592,7 +608,7 @@ def _title(s: Slice) -> str:
 
 def _env_text(atlas) -> str:
     keep = [k for k in ("K_env", "B") if k in atlas.fixed]
-    return ", ".join(f"{_PRETTY.get(k, k)} = {_fmt(atlas.fixed[k])}" for k in keep)
+    return ", ".join(value_text(k, atlas.fixed[k], atlas.units.get(k, "")) for k in keep)
 
 
 def plot_facets(
@@ -639,7 +655,7 @@ def plot_facets(
         else:
             mappable, h = _draw_map(ax, s, sc, boundary)
             handles = handles or h
-        ax.set_title(f"{_PRETTY.get(facet, facet)} = {_fmt(s.fixed[facet])}", fontsize="medium")
+        ax.set_title(value_text(facet, s.fixed[facet], atlas.units.get(facet, "")), fontsize="medium")
     _colorbar(fig, mappable, sc, axes, _metric_label(slices[0]))
     others = {k: v for k, v in slices[0].fixed.items() if k != facet}
     sub = "; ".join(t for t in (_fixed_text(others, atlas.units), _env_text(atlas)) if t)
