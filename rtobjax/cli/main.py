@@ -4,6 +4,7 @@ and turns every input error into one line on stderr with exit status 2."""
 
 from __future__ import annotations
 
+import signal
 import sys
 
 import click
@@ -35,6 +36,10 @@ _NO_ARGS = getattr(click.exceptions, "NoArgsIsHelpError", ())
 def main(argv=None):
     """Entry point: one-line errors, exit 2 on bad input."""
     _register()
+    if hasattr(signal, "SIGXFSZ"):
+        # past a file-size limit (ulimit -f) write() then fails with EFBIG, which the
+        # journal reports in one line, instead of the signal killing the process
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     try:
         args = list(sys.argv[1:] if argv is None else argv)
         rv = cli.main(args=args, prog_name="rtobjax", standalone_mode=False, obj={"argv": args})

@@ -34,6 +34,9 @@ from rtobjax.errors import InputError
     help="Seconds process 0 waits for the other parts before merging.",
 )
 @click.option("--no-merge", is_flag=True, help="Leave the parts for `rtobjax merge` (multi-process only).")
+@click.option(
+    "--no-space-check", is_flag=True, help="Start even if the journal and atlas may not fit on the output's disk."
+)
 def sweep(
     sweep_file,
     output,
@@ -46,6 +49,7 @@ def sweep(
     process_id,
     merge_timeout,
     no_merge,
+    no_space_check,
 ):
     """Evaluate every point of SWEEP.toml and write the HDF5 atlas."""
     from rtobjax.sweeping.spec import load_sweep
@@ -60,14 +64,14 @@ def sweep(
     label = spec.name if share is None else f"{spec.name} [process {share[0]}/{share[1]}]"
     prog = None if quiet else _LazyProgress(label)
     _make_parent(output)
-    run_sweep(spec, output, resume=resume, force=force, progress=prog, share=share)
+    run_sweep(spec, output, resume=resume, force=force, progress=prog, share=share, check_space=not no_space_check)
     if share is not None and share[1] > 1:
         if share[0] != 0 or no_merge:
             if not quiet:
                 click.echo(f"process {share[0]}: share done; parts merge on process 0", err=True)
             return
         parts = wait_for_parts(output, share[1], merge_timeout)
-        merge_parts(parts, output, force=force)
+        merge_parts(parts, output, force=force, check_space=not no_space_check)
     size = Path(output).stat().st_size / 1e6  # "wrote" even with --quiet (it silences progress)
     click.echo(f"wrote {output} ({spec.size:,} points, {size:.1f} MB)", err=True)
 
@@ -106,11 +110,12 @@ def _init_distributed(coordinator, num_processes, process_id):
 @click.argument("parts", nargs=-1, required=True, metavar="PART...")
 @click.option("-o", "--output", "output", required=True, metavar="ATLAS.h5", help="Atlas to write.")
 @click.option("--force", is_flag=True, help="Overwrite an existing atlas.")
-def merge(parts, output, force):
+@click.option("--no-space-check", is_flag=True, help="Merge even if the atlas may not fit on the output's disk.")
+def merge(parts, output, force, no_space_check):
     """Merge the per-process parts (ATLAS.h5.p{i}of{n}.part) of a multi-process sweep."""
     from rtobjax.sweeping.store import merge_parts
 
-    merge_parts(list(parts), output, force=force)
+    merge_parts(list(parts), output, force=force, check_space=not no_space_check)
     click.echo(f"wrote {output}", err=True)
 
 

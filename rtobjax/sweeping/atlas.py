@@ -22,6 +22,7 @@ coordinates (tested).
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Mapping
 from datetime import datetime, timezone
@@ -160,6 +161,13 @@ class Atlas:
     ``axes``: ordered ``{name: 1-D array}``; ``metrics``: metric names;
     ``fixed``: ``{name: value}``; ``atlas[name]`` reads a metric as a numpy
     array (booleans as bool). Use as a context manager or call ``close()``.
+
+    Opening validates what the rest of rtobjax relies on, so a damaged or
+    hostile file is one :class:`InputError` line naming it: the format
+    attributes and their types, the axes (1-D, non-empty, finite, strictly
+    increasing numbers), ``fixed_params`` (a JSON object of numbers), every
+    metric's shape, dtype, filters and written chunks; reading a metric
+    larger than the memory available is refused before anything is allocated.
     """
 
     def __init__(self, path: str):
@@ -168,7 +176,11 @@ class Atlas:
             self.file = h5py.File(self.path, "r")
         except FileNotFoundError:
             raise InputError(f"{path}: no such atlas file") from None
+        except IsADirectoryError:
+            raise InputError(f"{path}: is a folder, not an atlas file") from None
         except OSError as e:
+            raise InputError(f"{path}: not a readable HDF5 file ({_short(e)})") from None
+        except Exception as e:  # noqa: BLE001 - h5py's other errors on a file that is not HDF5
             raise InputError(f"{path}: not a readable HDF5 file ({_short(e)})") from None
         try:
             self._load()
@@ -179,32 +191,139 @@ class Atlas:
             self.file.close()
             raise InputError(f"{path}: damaged atlas ({_short(e)})") from None
 
+    def _bad(self, what: str) -> InputError:
+        return InputError(f"{self.path}: damaged atlas: {what}")
+
+    def _json_attr(self, name: str, kind: type, default=None):
+        a = self.file.attrs
+        if name not in a:
+            if default is not None:
+                return default
+            raise self._bad(f"attribute {name!r} is missing")
+        v = _text(a[name])
+        if v is None:
+            raise self._bad(f"attribute {name!r} must be a JSON string")
+        try:
+            out = json.loads(v)
+        except ValueError:
+            raise self._bad(f"attribute {name!r} is not valid JSON") from None
+        if not isinstance(out, kind):
+            raise self._bad(f"attribute {name!r} must be a JSON {'object' if kind is dict else 'list'}")
+        return out
+
     def _load(self):
         a = self.file.attrs
         if "rtobjax_atlas" not in a:
             raise InputError(f"{self.path}: not an rtobjax atlas (no 'rtobjax_atlas' attribute)")
-        if int(a["rtobjax_atlas"]) > FORMAT_VERSION:
-            raise InputError(f"{self.path}: atlas format {int(a['rtobjax_atlas'])} is newer than this rtobjax")
-        dims = json.loads(a["dims"])
+        ver = a["rtobjax_atlas"]
+        if np.ndim(ver) != 0 or not isinstance(ver.item() if hasattr(ver, "item") else ver, (int, np.integer)):
+            raise self._bad(f"attribute 'rtobjax_atlas' must be an integer, got {_short(repr(ver))}")
+        ver = int(ver)
+        if ver > FORMAT_VERSION:
+            raise InputError(f"{self.path}: atlas format {ver} is newer than this rtobjax")
+        if ver < 1:
+            raise self._bad(f"attribute 'rtobjax_atlas' = {ver} is not a format version")
+        dims = self._json_attr("dims", list)
+        if not dims or not all(isinstance(d, str) and d for d in dims) or len(set(dims)) != len(dims):
+            raise self._bad("attribute 'dims' must be a non-empty list of distinct names")
+        limit = _memory_limit()
         self.axes = {}
         for d in dims:
             if d not in self.file:
                 raise InputError(f"{self.path}: axis dataset {d!r} is missing")
-            self.axes[d] = self.file[d][()]
-        self.fixed = json.loads(a["fixed_params"])
-        self.metrics = [
-            k
-            for k in self.file
-            if k not in self.axes and k not in self.fixed and isinstance(self.file[k], h5py.Dataset)
-        ]
+            ds = self.file[d]
+            if not isinstance(ds, h5py.Dataset):
+                raise self._bad(f"axis {d!r} is not a dataset")
+            if len(ds.shape) != 1 or ds.shape[0] == 0:
+                raise self._bad(f"axis {d!r} must be 1-D and non-empty, has shape {ds.shape}")
+            if ds.dtype.kind not in "uif":
+                raise self._bad(f"axis {d!r} must be numbers, has dtype {ds.dtype}")
+            if ds.shape[0] * 8 > limit:
+                raise self._bad(f"axis {d!r} has {ds.shape[0]:,} values, more than the memory available")
+            self._check_filters(d, ds)
+            v = self._read(d, ds).astype(np.float64)
+            if not np.all(np.isfinite(v)):
+                raise self._bad(f"axis {d!r} has values that are not finite")
+            if v.size > 1 and np.any(np.diff(v) <= 0):
+                raise self._bad(f"axis {d!r} is not strictly increasing")
+            self.axes[d] = v
+        fixed = self._json_attr("fixed_params", dict)
+        for k, v in fixed.items():
+            if not _number(v):
+                raise self._bad(f"fixed_params[{k!r}] must be a finite number, got {_short(repr(v))}")
+            if k in self.axes:
+                raise self._bad(f"{k!r} is both an axis and a fixed parameter")
+        self.fixed = dict(fixed)
         shape = tuple(len(v) for v in self.axes.values())
-        for k in self.metrics:
-            if self.file[k].shape != shape:
-                raise InputError(f"{self.path}: metric {k!r} has shape {self.file[k].shape}, axes say {shape}")
-        self.units = json.loads(a["units"])
-        self.groups = json.loads(a["metric_groups"])
-        self.loop = str(a.get("loop", "rigid"))
-        self.attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in a.items()}
+        self.metrics = []
+        self._kinds = {}
+        for k in self.file:
+            if k in self.axes or k in self.fixed:
+                continue
+            ds = self.file[k]
+            if not isinstance(ds, h5py.Dataset):
+                continue
+            if ds.shape != shape:
+                raise InputError(f"{self.path}: metric {k!r} has shape {ds.shape}, axes say {shape}")
+            if ds.dtype.kind not in "buif":
+                raise self._bad(f"metric {k!r} has dtype {ds.dtype}, not numbers")
+            kind = _text(ds.attrs.get("rtobjax_kind", "float"))
+            if kind not in ("bool", "float"):
+                raise self._bad(f"metric {k!r}: attribute 'rtobjax_kind' must be 'bool' or 'float'")
+            self._check_filters(k, ds)
+            self._check_written(k, ds)
+            self.metrics.append(k)
+            self._kinds[k] = kind
+        if not self.metrics:
+            raise self._bad("no metric datasets")
+        units = self._json_attr("units", dict, default={})
+        if not all(isinstance(v, str) for v in units.values()):
+            raise self._bad("attribute 'units' must map names to strings")
+        self.units = units
+        groups = self._json_attr("metric_groups", list, default=[])
+        if not all(isinstance(g, str) for g in groups):
+            raise self._bad("attribute 'metric_groups' must be a list of names")
+        self.groups = groups
+        loop = _text(a.get("loop", "rigid"))
+        if loop is None:
+            raise self._bad("attribute 'loop' must be a string")
+        self.loop = loop
+        attrs = {}
+        for k in a:
+            v = a[k]
+            t = _text(v)
+            if k in _STRING_ATTRS and t is None:
+                raise self._bad(f"attribute {k!r} must be a string")
+            attrs[k] = t if t is not None else v
+        self.attrs = attrs
+
+    def _read(self, name: str, ds, sel=()):
+        try:
+            return ds[sel]
+        except Exception as e:  # noqa: BLE001 - h5py raises OSError, KeyError, ValueError, ... on damage
+            raise InputError(f"{self.path}: cannot read {name!r} ({_short(e)})") from None
+
+    def _check_filters(self, name: str, ds) -> None:
+        """Every filter of ``ds`` must be available (else every read fails)."""
+        plist = ds.id.get_create_plist()
+        for i in range(plist.get_nfilters()):
+            code = plist.get_filter(i)[0]
+            if not h5py.h5z.filter_avail(code):
+                raise InputError(
+                    f"{self.path}: {name!r} is compressed with HDF5 filter {code}, which is not available here"
+                )
+
+    def _check_written(self, name: str, ds) -> None:
+        """A metric whose chunks were not all written reads as fill values: refuse it."""
+        if ds.chunks is None or ds.size == 0:
+            return
+        want = math.prod(-(-s // c) for s, c in zip(ds.shape, ds.chunks))
+        try:
+            have = ds.id.get_num_chunks()
+        except Exception:  # noqa: BLE001 - an old HDF5 without the call
+            return
+        if have < want:
+            raise self._bad(f"metric {name!r} is incomplete ({have} of {want} chunks written)")
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -215,22 +334,30 @@ class Atlas:
         return list(self.axes)
 
     def kind(self, metric: str) -> str:
-        return str(self.file[metric].attrs.get("rtobjax_kind", "float"))
-
-    def dataset(self, metric: str) -> h5py.Dataset:
         self._check_metric(metric)
-        return self.file[metric]
+        return self._kinds[metric]
+
+    def dataset(self, metric: str) -> _Dataset:
+        """The metric's dataset, for reads of slices (``ds[i, :, j]``); a read
+        error is an InputError naming the file and the metric."""
+        self._check_metric(metric)
+        return _Dataset(self.file[metric], self, metric)
 
     def _check_metric(self, metric: str):
         if metric not in self.metrics:
             raise InputError(f"{self.path}: no metric {metric!r} (has {', '.join(self.metrics)})")
 
     def __getitem__(self, metric: str) -> np.ndarray:
-        d = self.dataset(metric)
-        try:
-            v = d[()]
-        except OSError as e:
-            raise InputError(f"{self.path}: cannot read {metric!r} ({_short(e)})") from None
+        self._check_metric(metric)
+        d = self.file[metric]
+        need = d.size * d.dtype.itemsize * (2 if self.kind(metric) == "bool" else 1)
+        limit = _memory_limit()
+        if need > limit:
+            raise InputError(
+                f"{self.path}: metric {metric!r} is {need / 1e9:.3g} GB, more than the memory available "
+                f"({limit / 1e9:.3g} GB); read it in slices with Atlas.dataset({metric!r})[...]"
+            )
+        v = self._read(metric, d)
         return v.astype(bool) if self.kind(metric) == "bool" else v
 
     def value(self, name: str, index: tuple[int, ...] | None = None) -> float:
@@ -295,5 +422,77 @@ def open_atlas(path: str) -> Atlas:
     return Atlas(path)
 
 
-def _short(e: Exception) -> str:
+def _short(e) -> str:
     return " ".join(str(e).split())[:160]
+
+
+#: root attributes that must be strings when present
+_STRING_ATTRS = (
+    "sweep_name",
+    "sweep_description",
+    "sweep_text",
+    "sweep_sha256",
+    "sweep_source",
+    "created",
+    "rtobjax_version",
+    "loop",
+    "loop_description",
+    "loop_sha256",
+    "loop_source",
+    "preset",
+    "compute_dtype",
+    "compression",
+)
+
+
+def _text(v) -> str | None:
+    """An HDF5 string attribute as ``str`` (None when it is not a string)."""
+    if isinstance(v, bytes):
+        return v.decode("utf-8", "replace")
+    if isinstance(v, np.bytes_):
+        return bytes(v).decode("utf-8", "replace")
+    if isinstance(v, str):
+        return str(v)
+    if isinstance(v, np.ndarray) and v.shape == () and v.dtype.kind in "OSU":
+        return _text(v.item())
+    return None
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _memory_limit() -> int:
+    """Bytes a single read may allocate: half the memory available."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024 // 2
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") // 2
+    except (ValueError, OSError, AttributeError):  # pragma: no cover
+        return 1 << 34
+
+
+class _Dataset:
+    """A metric's h5py dataset whose reads give InputError on damage (other
+    attributes: those of the h5py dataset)."""
+
+    def __init__(self, ds, atlas: Atlas, name: str):
+        self._ds, self._atlas, self._name = ds, atlas, name
+
+    def __getitem__(self, sel):
+        return self._atlas._read(self._name, self._ds, sel)
+
+    def __getattr__(self, name):
+        return getattr(self._ds, name)
+
+    def __len__(self):
+        return len(self._ds)
+
+    def __array__(self, dtype=None, copy=None):
+        v = self[()]
+        return v if dtype is None else v.astype(dtype)

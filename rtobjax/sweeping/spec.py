@@ -39,6 +39,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -120,6 +121,27 @@ class SweepSpec:
             for k in grp.outputs(self.loop):
                 out.setdefault(k, grp.dtype(k, self.dtype))
         return out
+
+
+#: the longest axis: the kernel indexes an axis with int32
+MAX_AXIS = 2**31 - 1
+#: the most points of a sweep: every metric file's byte offsets must fit int64
+MAX_POINTS = 2**60
+#: memory the ``[trajectories]`` simulation may take (it runs at the end of the sweep)
+MAX_TRAJECTORY_BYTES = 4 << 30
+
+
+def _memory_bytes() -> int:
+    """Physical memory of this machine (bytes)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # pragma: no cover
+        return 1 << 40
+
+
+def _control_char(text: str, allow: str = "") -> str | None:
+    """The first control character of ``text`` not in ``allow`` (C0, DEL, C1), or None."""
+    return next((c for c in text if (ord(c) < 32 or 127 <= ord(c) < 160) and c not in allow), None)
 
 
 def load_sweep(path: str | Path) -> SweepSpec:
@@ -226,9 +248,15 @@ def parse_sweep(text: str | Mapping, source: str = "<string>", default_name: str
     name = sw.get("name", default_name)
     if not isinstance(name, str) or not name:
         err("sweep.name", "must be a non-empty string")
+    bad = _control_char(name)
+    if bad:  # printed by info and progress lines, stored as an HDF5 string (no NUL)
+        err("sweep.name", f"must not contain control characters, got {bad!r} at position {name.index(bad)}")
     desc = sw.get("description", "")
     if not isinstance(desc, str):
         err("sweep.description", "must be a string")
+    bad = _control_char(desc, allow="\t\n")
+    if bad:
+        err("sweep.description", f"must not contain control characters but tab and newline, got {bad!r}")
     metrics = sw.get("metrics", ["stability"])
     if isinstance(metrics, str):
         metrics = [metrics]
@@ -318,6 +346,13 @@ def parse_sweep(text: str | Mapping, source: str = "<string>", default_name: str
                 err(f"{f}.{kind}", f"n must be an integer, got {n!r}")
             if n < 1:
                 err(f"{f}.{kind}", f"n must be >= 1, got {n}")
+            if n > MAX_AXIS:
+                err(f"{f}.{kind}", f"n = {n} values exceed the largest axis, {MAX_AXIS} (the kernel's int32 index)")
+            if 3 * 8 * n > _memory_bytes():
+                err(
+                    f"{f}.{kind}",
+                    f"n = {n} values would need {24 * n / 1e9:.3g} GB of memory, more than this machine has",
+                )
             if not (math.isfinite(start) and math.isfinite(stop)):
                 err(f"{f}.{kind}", "start and stop must be finite")
             if start > stop:
@@ -345,6 +380,10 @@ def parse_sweep(text: str | Mapping, source: str = "<string>", default_name: str
             axes[key] = arr
     if not axes:
         err("params", "nothing is swept: give at least one parameter a list or a range")
+    size = math.prod(len(v) for v in axes.values())
+    if size > MAX_POINTS:
+        dims = " x ".join(str(len(v)) for v in axes.values())
+        err("params", f"{dims} = {size:.3g} points exceed the index range (at most 2**60: byte offsets are int64)")
 
     # fixed values: Table I defaults, then the preset, then the file
     fixed_vals: dict[str, float] = loop.defaults()
@@ -455,4 +494,12 @@ def _parse_trajectories(tr, axes: dict[str, np.ndarray], err) -> dict | None:
     n_steps = tr.get("n_steps", 2000)
     if not _int(n_steps) or n_steps < 10:
         err("trajectories.n_steps", f"must be an integer >= 10, got {n_steps!r}")
+    # float64 samples of (at most ~32) signals of every point, before decimation
+    need = 8 * 32 * len(pts) * (n_steps + 1)
+    if need > min(MAX_TRAJECTORY_BYTES, _memory_bytes()):
+        err(
+            "trajectories.n_steps",
+            f"{n_steps} steps x {len(pts)} points would need about {need / 1e9:.3g} GB; "
+            f"at most {min(MAX_TRAJECTORY_BYTES, _memory_bytes()) / 1e9:.3g} GB (fewer steps or points)",
+        )
     return {"index": index, "decimate": dec, "t_end": float(t_end), "n_steps": n_steps}
