@@ -76,13 +76,28 @@ def _rank_one(M):
     i, j = k // n, k % n
     ei = (jnp.arange(n) == i).astype(M.dtype)
     ej = (jnp.arange(n) == j).astype(M.dtype)
-    piv = ei @ M @ ej
-    u = M @ ej
-    v = jnp.where(piv != 0, (ei @ M) / jnp.where(piv != 0, piv, 1.0), 0.0)
+    # elementwise products and sums, not matrix products: under vmap those are
+    # batched dots, which XLA's CPU backend runs far slower than reductions
+    u = (M * ej[None, :]).sum(1)
+    row = (M * ei[:, None]).sum(0)
+    piv = (row * ej).sum()
+    v = jnp.where(piv != 0, row / jnp.where(piv != 0, piv, 1.0), 0.0)
     return u, v
 
 
 def gain_polys(loop: Loop, p, closed_form: bool = True):
+    """See :func:`gain_polys_raw`; a coefficient of ``P`` below ``GAIN_RTOL``
+    of ``|P + K1 Q|`` at ``K1 = max(K, 1)`` is rounding and set to 0: a
+    structural zero (``P``'s constant term when the loop has an integrator at
+    ``K = 0``) must stay 0, or its spurious sign would change the verdict
+    near ``K = 0``."""
+    k = getattr(p, loop.gain)
+    P, Q = gain_polys_raw(loop, p, closed_form)
+    P = jnp.where(jnp.abs(P) <= GAIN_RTOL * jnp.abs(P + jnp.maximum(k, 1.0) * Q), 0.0, P)
+    return P, Q
+
+
+def gain_polys_raw(loop: Loop, p, closed_form: bool = True):
     """``(P, Q)`` with ``c(K) = P + K Q`` (the loop's gain ``K``), each (n+1,).
 
     With the loop's closed-form polynomial: from ``c`` at two exact powers of
@@ -91,11 +106,7 @@ def gain_polys(loop: Loop, p, closed_form: bool = True):
     ``det(sI - A0 - K u v^T) = det(sI - A0) - K v^T adj(sI - A0) u``, so
     ``P = charpoly(A0)`` and ``Q = -ss_numerator(A0, u, v)`` (one determinant
     each; no difference of two polynomials, whose rounding would swamp the
-    small coefficients of ``Q``). A coefficient of ``P`` below ``GAIN_RTOL``
-    of ``|P + K1 Q|`` at ``K1 = max(K, 1)`` is rounding and set to 0: a
-    structural zero (``P``'s constant term when the loop has an integrator at
-    ``K = 0``) must stay 0, or its spurious sign would change the verdict
-    near ``K = 0``."""
+    small coefficients of ``Q``)."""
     k = getattr(p, loop.gain)
     if closed_form and loop.char_poly is not None:
         k1 = 1.0 / pow2_below_inverse(jnp.maximum(k, 1.0))
@@ -109,7 +120,6 @@ def gain_polys(loop: Loop, p, closed_form: bool = True):
         u, v = _rank_one(A1 - A0)
         P = charpoly(A0)
         Q = -ss_numerator(A0, u, v)
-    P = jnp.where(jnp.abs(P) <= GAIN_RTOL * jnp.abs(P + jnp.maximum(k, 1.0) * Q), 0.0, P)
     return P, Q
 
 
@@ -161,17 +171,24 @@ def analyze_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.ndar
     never an exception."""
     valid = loop.valid(p)
     q = jax.tree.map(lambda v: jnp.where(valid, v, 1.0), p)  # keep the numerics finite
-    c = char_poly(loop, q, closed_form)
+    P0, Q = gain_polys_raw(loop, q, closed_form)
+    if closed_form and loop.char_poly is not None:
+        c = char_poly(loop, q, closed_form)
+    else:
+        # c(K) = P + K Q from the two determinants the gain limit needs anyway
+        # (no third reduction of A); P unrounded here, see gain_polys
+        c = P0 + getattr(q, loop.gain) * Q
     r = routh(c)
     re, im = roots(c)
     mag = jnp.sqrt(re * re + im * im)
     zeta = jnp.min(jnp.where(mag > 0, -re / jnp.where(mag > 0, mag, 1.0), -jnp.sign(re)))
-    P, Q = gain_polys(loop, q, closed_form)
+    k1 = jnp.maximum(getattr(q, loop.gain), 1.0)
+    P = jnp.where(jnp.abs(P0) <= GAIN_RTOL * jnp.abs(P0 + k1 * Q), 0.0, P0)
     limits = max_stable_gain(P, Q)
     A, b, C, d = state_space(loop, q)
     num = ss_numerator(A, b, C[0], d[0])
-    # the numerator shares the characteristic polynomial's scaling when c is monic
-    mp = _zeros_lhp(num, charpoly(A) if (closed_form and loop.char_poly is not None) else c)
+    # the zeros' scale |c_n / c_0|^(1/n) is the same for any positive multiple of c
+    mp = _zeros_lhp(num, c)
     nan = jnp.nan
     out = {
         "stable": r.stable & valid,
