@@ -12,11 +12,23 @@ and :meth:`in_source` instead of re-parsing its text. It subclasses
 
 from __future__ import annotations
 
-__all__ = ["InputError"]
+__all__ = ["InputError", "safe"]
+
+
+def safe(text, keep: str = "\n\t") -> str:
+    """``text`` with every non-printable character (ESC, BEL, the other C0/C1
+    controls, unassigned or format code points) except those in ``keep``
+    escaped as Python does (``\\x1b``, ``\\u200b``): strings read from files
+    (an atlas's attributes, a sweep's names) printed on a terminal or written
+    into a report cannot carry terminal escape sequences. Idempotent."""
+    s = str(text)
+    if s.isprintable():
+        return s
+    return "".join(c if c in keep or c.isprintable() else repr(c)[1:-1] for c in s)
 
 
 def _one_line(text) -> str:
-    return " ".join(str(text).split())
+    return safe(" ".join(str(text).split()), keep="")
 
 
 class InputError(ValueError):
@@ -26,7 +38,7 @@ class InputError(ValueError):
         self.message = _one_line(message)
         self.field = field
         self.source = source
-        super().__init__(": ".join(x for x in (source, field, self.message) if x))
+        super().__init__(safe(": ".join(str(x) for x in (source, field, self.message) if x), keep=""))
 
     def within(self, prefix: str, sep: str = ".") -> InputError:
         """The same error with ``field`` prefixed (``t_end`` -> ``options.time.t_end``);

@@ -339,7 +339,7 @@ def test_read_only_output_folder(tmp_path, sweep_file):
     with tmpfs(mnt, "1m"):
         subprocess.run(["mount", "-o", "remount,ro", str(mnt)], check=True)
         code, _, err = run_cli("sweep", sweep_file, "-o", mnt / "a.h5", "--quiet")
-        only_error(err, "a.h5.part", "Read-only file system")
+        only_error(err, "--output", "a.h5", "Read-only file system")  # checked before the journal
         assert code == 2 and litter(mnt) == []
 
 
@@ -937,3 +937,301 @@ def test_kill_during_final_rebuild_leaves_no_litter(tmp_path, refs):
         same_datasets(out, ref)
         assert litter(tmp_path) == ["a.h5", "m.toml"]
         out.unlink()
+
+
+# -- 3. a dead process in a multi-process sweep ------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "coordinator",
+    [
+        "not a host",
+        "node01",
+        "node01:",
+        ":12345",
+        "node01:0",
+        "node01:70000",
+        "node01:port",
+        "no de:1",
+        "[::1",
+        "a/b:1",
+    ],
+)
+def test_bad_coordinator_is_one_line(tmp_path, sweep_file, coordinator):
+    out = tmp_path / "a.h5"
+    code, _, err = run_cli("sweep", sweep_file, "-o", out, "--coordinator", coordinator, "--num-processes", 2,
+                           "--process-id", 0, "--quiet")  # fmt: skip
+    only_error(err, "--coordinator", "HOST:PORT", "1..65535")
+    assert code == 2 and litter(tmp_path) == ["s.toml"]
+
+
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--num-processes", 0], "--num-processes"),
+        (["--num-processes", 2, "--process-id", 2], "--process-id"),
+        (["--process-id", -1], "--process-id"),
+        (["--coordinator", "127.0.0.1:1", "--init-timeout", 0], "--init-timeout"),
+        (["--coordinator", "127.0.0.1:1", "--init-timeout", "nan"], "--init-timeout"),
+    ],
+)
+def test_bad_distributed_options_are_one_line(tmp_path, sweep_file, args, words):
+    code, _, err = run_cli("sweep", sweep_file, "-o", tmp_path / "a.h5", "--quiet", *args)
+    only_error(err, words)
+    assert code == 2 and litter(tmp_path) == ["s.toml"]
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("pid", [0, 1])
+def test_lone_restarted_process_fails_fast(tmp_path, sweep_file, pid):
+    """A process started alone (as a restart after another process died: the
+    others have aborted, JAX cannot take it back) waits --init-timeout, then
+    says in one line to restart every process with --resume; nothing on disk."""
+    out = tmp_path / "a.h5"
+    t0 = time.perf_counter()
+    code, _, err = child("sweep", sweep_file, "-o", out, "--quiet", "--coordinator", f"127.0.0.1:{_free_port()}",
+                         "--num-processes", 2, "--process-id", pid, "--init-timeout", 2)  # fmt: skip
+    assert time.perf_counter() - t0 < 30
+    only_error(err, "--init-timeout", f"process {pid}", "restart every process with --resume")
+    assert code == 2 and litter(tmp_path) == ["s.toml"]
+
+
+# -- 6. unwritable outputs: one line, checked before the work ----------------------------
+
+
+@pytest.fixture
+def no_simulation(monkeypatch):
+    """simulate must refuse before it simulates: simulating fails the test."""
+    import rtobjax.cli.simulate as sim_cli
+
+    def boom(*a, **k):
+        raise AssertionError("simulated before checking the outputs")
+
+    monkeypatch.setattr(sim_cli, "_simulate_batch", boom)
+
+
+def _output_cases(refs, sweep_file, base: Path, slash: bool = False, ok: Path | None = None):
+    """(command line, option) writing ``base`` + the format's suffix (+ "/") with every command."""
+
+    def o(ext):
+        return f"{base}{ext}" + ("/" if slash else "")
+
+    return [
+        (("sweep", sweep_file, "-o", o(".h5"), "--quiet"), "--output"),
+        (("simulate", "--quiet", "-o", o(".nc")), "--output"),
+        (("simulate", "--quiet", "-o", ok or base.parent / "ok.nc", "--plot", o(".png")), "--plot"),
+        (("plot", refs["small_h5"], "-o", o(".png")), "--output"),
+        (("guidelines", refs["small_h5"], "-o", o(".md")), "--output"),
+        (("guidelines", refs["small_h5"], "--json", o(".json")), "--json"),
+        (("merge", scratch_dir(refs["small_h5"]), "-o", o(".h5")), "--output"),
+    ]
+
+
+N_OUTPUT_CASES = 7
+
+
+@pytest.mark.parametrize("i", range(N_OUTPUT_CASES))
+def test_output_ending_in_slash_is_refused(tmp_path, refs, sweep_file, no_simulation, i):
+    """``-o newdir/``: one line, no file or folder named newdir."""
+    args, opt = _output_cases(refs, sweep_file, tmp_path / "newdir", slash=True)[i]
+    code, _, err = run_cli(*args)
+    only_error(err, opt, "newdir", "/")
+    assert code == 2 and litter(tmp_path) == ["s.toml"]
+
+
+@pytest.mark.parametrize("i", range(N_OUTPUT_CASES))
+def test_output_onto_a_folder_is_refused(tmp_path, refs, sweep_file, no_simulation, i):
+    args, opt = _output_cases(refs, sweep_file, tmp_path / "d")[i]
+    target = Path(str(args[args.index("-o" if opt == "--output" else opt) + 1]))
+    target.mkdir()
+    code, _, err = run_cli(*args)
+    only_error(err, opt, target, "is a folder")
+    assert code == 2 and litter(tmp_path) == sorted(["s.toml", target.name]) and litter(target) == []
+
+
+@contextlib.contextmanager
+def read_only_folder(tmp_path):
+    """A read-only folder: a tmpfs remounted read-only as root (chmod does not
+    stop root), else a folder without write permission."""
+    mnt = tmp_path / "ro"
+    if ROOT:
+        with tmpfs(mnt, "1m"):
+            subprocess.run(["mount", "-o", "remount,ro", str(mnt)], check=True)
+            yield mnt, "Read-only file system"
+    else:
+        mnt.mkdir()
+        mnt.chmod(0o555)
+        try:
+            yield mnt, "Permission denied"
+        finally:
+            mnt.chmod(0o755)
+
+
+@pytest.mark.parametrize("i", range(N_OUTPUT_CASES))
+@pytest.mark.parametrize("deeper", [False, True], ids=["in", "below"])
+def test_output_into_a_read_only_folder_is_refused(tmp_path, refs, sweep_file, no_simulation, i, deeper):
+    """Into a read-only folder, or a folder to create below one: one line naming the option, nothing written."""
+    with read_only_folder(tmp_path) as (ro, why):
+        target = ro / "sub" / "x" if deeper else ro / "x"
+        args, opt = _output_cases(refs, sweep_file, target, ok=tmp_path / "ok.nc")[i]
+        code, _, err = run_cli(*args)
+        only_error(err, opt, ro, why)
+        assert code == 2 and litter(ro) == []
+
+
+def test_paper_output_folder_checked(tmp_path):
+    (tmp_path / "f").write_text("x")
+    code, _, err = run_cli("paper", "-o", tmp_path / "f", "--quiet")
+    only_error(err, "--output", "is a file")
+    assert code == 2
+    with read_only_folder(tmp_path) as (ro, why):
+        code, _, err = run_cli("paper", "-o", ro / "p", "--quiet")
+        only_error(err, "--output", why)
+        assert code == 2 and litter(ro) == []
+
+
+# -- 9. terminal escapes from atlases ---------------------------------------------------
+
+HOSTILE = "x\x1b]0;pwned\x07y"
+
+
+@pytest.fixture(scope="module")
+def hostile_atlas(tmp_path_factory, refs):
+    p = tmp_path_factory.mktemp("hostile") / "h.h5"
+    shutil.copy(refs["small_h5"], p)
+    with h5py.File(p, "r+") as f:
+        f.attrs["sweep_name"] = HOSTILE
+        for k in ("created", "rtobjax_version", "loop_description"):
+            f.attrs[k] = f"{k}\n  \x1b[2J{HOSTILE}\x9b31m"
+    return p
+
+
+def _clean(text):
+    assert "\x1b" not in text and "\x07" not in text and "\x9b" not in text, repr(text)
+
+
+def test_info_escapes_strings_from_the_atlas(hostile_atlas):
+    code, out, err = run_cli("info", hostile_atlas)
+    assert code == 0, err
+    _clean(out + err)
+    assert "x\\x1b]0;pwned\\x07y" in out  # shown, escaped
+
+
+def test_guidelines_escape_strings_from_the_atlas(tmp_path, hostile_atlas):
+    code, out, err = run_cli("guidelines", hostile_atlas)  # a routh-group atlas (issue 19, item 8)
+    assert code == 0, err
+    _clean(out + err)
+    assert "x\\x1b]0;pwned\\x07y" in out
+    md, js = tmp_path / "g.md", tmp_path / "g.json"
+    code, out, err = run_cli("guidelines", hostile_atlas, "-o", md, "--json", js)
+    assert code == 0, err
+    _clean(md.read_text() + out + err)
+    assert HOSTILE in json.loads(js.read_text())["atlases"][0]["sweep_name"]  # JSON keeps it, escaped by JSON
+    _clean(js.read_text())
+
+
+def test_error_lines_are_escaped(tmp_path):
+    code, _, err = run_cli("info", tmp_path / "a\x1b]0;pwned\x07.h5")
+    assert code == 2
+    _clean(err)
+    only_error(err, "\\x1b]0;pwned\\x07")
+
+
+def test_safe():
+    from rtobjax.cli.common import safe
+
+    assert safe("a\x1bb\n\tc\u200bd\x7f") == "a\\x1bb\n\tc\\u200bd\\x7f"
+    assert safe(safe(HOSTILE)) == safe(HOSTILE) and safe("plain ü") == "plain ü"
+    assert safe("a\nb", keep="") == "a\\nb"
+
+
+# -- 10. options and sweep files: the rest ------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "opt,value",
+    [
+        ("--tau-c", "nan"),
+        ("--tau-c", "-1"),
+        ("--i-max", "nan"),
+        ("--theta-c", "nan"),
+        ("--B-env", "-1"),
+        ("--duration", "-1"),
+        ("--n-steps", "1000000000000"),
+        ("--T-s", "1e-12"),
+    ],
+)
+def test_simulate_bad_option_refused_before_simulating(tmp_path, no_simulation, opt, value):
+    out = tmp_path / "t.nc"
+    t0 = time.perf_counter()
+    code, _, err = run_cli("simulate", "--quiet", "-o", out, opt, value)
+    only_error(err, opt)
+    assert code == 2 and litter(tmp_path) == [] and time.perf_counter() - t0 < 10
+
+
+@pytest.mark.parametrize("opt", ["--min-bandwidth", "--max-cutoff", "--kp-factor"])
+@pytest.mark.parametrize("value", ["nan", "-1", "inf"])
+def test_guidelines_bad_number_refused(tmp_path, refs, opt, value):
+    md = tmp_path / "g.md"
+    code, out, err = run_cli("guidelines", refs["small_h5"], opt, value, "-o", md)
+    only_error(err, opt, "finite")
+    assert code == 2 and not out and litter(tmp_path) == []
+
+
+def test_fifo_as_sweep_file_does_not_hang(tmp_path):
+    fifo = tmp_path / "s.toml"
+    os.mkfifo(fifo)
+
+    def hung(*a):
+        raise AssertionError("blocked reading a FIFO")
+
+    old = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(20)
+    try:
+        for args in (("sweep", fifo, "-o", tmp_path / "a.h5"), ("simulate", fifo, "-o", tmp_path / "t.nc")):
+            code, _, err = run_cli(*args, "--quiet")
+            only_error(err, fifo, "not a regular file", "FIFO")
+            assert code == 2 and litter(tmp_path) == ["s.toml"]
+        code, _, err = run_cli("sweep", tmp_path, "-o", tmp_path / "a.h5")
+        only_error(err, tmp_path, "not a regular file", "folder")
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+
+
+BAD_TIME_OPTIONS = [
+    (TIME + "tau_c = -1\n", "options.time.tau_c", ">= 0"),
+    (TIME + "tau_c = nan\n", "options.time.tau_c", "finite"),
+    (TIME + "i_max = nan\n", "options.time.i_max", "finite"),
+    (TIME + "i_max = 0.5\ntheta_c = nan\n", "options.time.theta_c", "finite"),
+    (TIME + "theta_c = nan\n", "options.time.theta_c", "finite"),  # contact off: still a typo
+    (TIME + "B_env = -1\n", "options.time.B_env", ">= 0"),
+    (TIME + "duration = -1\n", "options.time.duration", ">= 0"),
+    (TIME + 'tau_c = "1"\n', "options.time.tau_c", "number"),
+]
+
+
+@pytest.mark.parametrize("text,field,words", BAD_TIME_OPTIONS)
+def test_bad_time_option_refused_at_parse_time(tmp_path, text, field, words):
+    test_bad_sweep_file_leaves_nothing(tmp_path, text, field, words)
+
+
+def test_eta_formats_days(monkeypatch):
+    from rtobjax.sweeping import engine
+
+    assert engine.format_eta(3 * 86400 + 4 * 3600 + 5 * 60 + 6) == "3d 04:05:06"
+    assert engine.format_eta(3599.6) == "01:00:00" and engine.format_eta(86399) == "23:59:59"
+    clock = [0.0]
+    monkeypatch.setattr(engine.time, "perf_counter", lambda: clock[0])
+    buf = io.StringIO()
+    p = engine.Progress(10**7, "big", stream=buf, compiling=None)
+    clock[0] = 10.0
+    p(1, 10**7)  # one point in 10 s: 10^7 points take 1157 days
+    assert "ETA 1157d 09:46:30" in buf.getvalue().splitlines()[-1], buf.getvalue()

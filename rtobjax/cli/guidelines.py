@@ -2,21 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import click
 
-from rtobjax.cli.common import make_parent, output_option, write_text_atomic, wrote
+from rtobjax.cli.common import check_writable, make_parent, output_option, safe, write_text_atomic, wrote
 from rtobjax.cli.main import cli
 from rtobjax.errors import InputError
-
-
-def _check_out(opt: str, path: str | None):
-    if path is None:
-        return
-    p = Path(path)
-    if p.is_dir() or path.endswith(("/", "\\")):
-        raise InputError(f"{opt} {path}: is a folder; expected a file name")
 
 
 @cli.command("guidelines")
@@ -43,10 +36,15 @@ def guidelines_cmd(atlas_files, md_out, json_out, kp_factor, min_bandwidth, band
     from rtobjax.reports.guidelines import guidelines, to_markdown
     from rtobjax.sweeping.atlas import open_atlas
 
-    if kp_factor is not None and not kp_factor > 0:
-        raise InputError(f"--kp-factor {kp_factor:g}: must be > 0")
-    _check_out("--output", md_out)
-    _check_out("--json", json_out)
+    if kp_factor is not None and not (kp_factor > 0 and math.isfinite(kp_factor)):
+        raise InputError(f"--kp-factor {kp_factor:g}: must be a finite number > 0")
+    if min_bandwidth is not None and not (min_bandwidth >= 0 and math.isfinite(min_bandwidth)):
+        raise InputError(f"--min-bandwidth {min_bandwidth:g}: must be a finite number >= 0 [rad/s]")
+    if max_cutoff is not None and not (max_cutoff > 0 and math.isfinite(max_cutoff)):
+        raise InputError(f"--max-cutoff {max_cutoff:g}: must be a finite number > 0 [rad/s]")
+    for opt, path in (("--output", md_out), ("--json", json_out)):
+        if path is not None:
+            check_writable(path, opt)
     if md_out is not None and json_out is not None and Path(md_out).resolve() == Path(json_out).resolve():
         raise InputError(f"--output and --json: the same file {md_out}")
     opened = []
@@ -75,4 +73,4 @@ def guidelines_cmd(atlas_files, md_out, json_out, kp_factor, min_bandwidth, band
         write_text_atomic(md_out, md)
         wrote(md_out)
     else:
-        click.echo(md, nl=False)
+        click.echo(safe(md), nl=False)

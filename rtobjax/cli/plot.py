@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from rtobjax.cli.common import make_parent, output_option, wrote
+from rtobjax.cli.common import check_writable, make_parent, output_option, wrote
 from rtobjax.cli.main import cli
 from rtobjax.errors import InputError
 
@@ -73,8 +73,7 @@ def plot(atlas_file, metric, x, y, where, nearest, surface, facet, output, width
     out = Path(output)
     if out.suffix.lower() not in _FORMATS:
         raise InputError(f"--output {output}: unknown figure format {out.suffix!r} (use {', '.join(_FORMATS)})")
-    if out.is_dir():
-        raise InputError(f"--output {output}: is a folder; expected a file name")
+    check_writable(output)
     if not (20 <= dpi <= 1200):
         raise InputError(f"--dpi {dpi}: expected 20..1200")
     w0, h0 = (1800, 1100) if facet else (1200, 900)
@@ -133,7 +132,6 @@ def paper(output, pdf, grid, quiet):
     """Reproduce the paper's study: sweeps, figures, guidelines and REPORT.md in DIR."""
     from rtobjax.reports.paper import run_paper
 
-    if Path(output).exists() and not Path(output).is_dir():
-        raise InputError(f"--output {output}: is a file; expected a folder")
+    check_writable(output, folder=True)
     rep = run_paper(output, pdf=pdf, grid=grid, progress=not quiet)
     wrote(Path(rep).parent, f"{Path(rep).name}, the figures, atlases/ and the guidelines")

@@ -21,7 +21,7 @@ import tempfile
 import click
 import numpy as np
 
-from rtobjax.cli.common import AliasOption, Status, make_parent, output_option, wrote
+from rtobjax.cli.common import AliasOption, Status, check_writable, make_parent, output_option, wrote
 from rtobjax.cli.main import cli
 from rtobjax.errors import InputError
 from rtobjax.loops.rigid.params import FIELDS, PRESETS, Params, validate
@@ -168,6 +168,20 @@ def _renamed(e: InputError, T_s_opt: str = "--T-s") -> InputError:
     return e.renamed(opt) if opt else e
 
 
+def _check_memory(n_steps: int, n: int, opt: str) -> None:
+    """Refuse, before anything is allocated, a run whose samples (float64, the
+    loop's signals and the solver's work arrays: ~32 per point and step, as
+    for a sweep's ``[trajectories]``) would not fit in half this machine's memory."""
+    from rtobjax.sweeping.spec import _memory_bytes
+
+    need, limit = 8 * 32 * n * (n_steps + 1), _memory_bytes() // 2
+    if need > limit:
+        raise InputError(
+            f"{opt}: {n_steps + 1:,} samples x {n} point(s) would need about {need / 1e9:.3g} GB, more than "
+            f"half this machine's memory ({limit / 1e9:.3g} GB); take fewer steps, a larger T_s or a shorter --t-end"
+        )
+
+
 def _simulate_batch(run, params: Params, n: int, quiet: bool, samples: int, **kw):
     """Simulate the ``n`` points in one batch (one XLA call, so no count in
     between) with a status line while it compiles and runs."""
@@ -230,7 +244,7 @@ def _simulate_batch(run, params: Params, n: int, quiet: bool, samples: int, **kw
 @click.option("--substeps", default=4, show_default=True, type=int, help="RK4 steps per grid step (nonlinear).")
 @click.option("--decimate", default=1, show_default=True, type=int, help="Keep every N-th sample.")
 @output_option("Trajectories: netCDF-4 (.nc, .h5, .hdf5) or .csv.", "FILE", aliases=("--out",))
-@click.option("--plot", "plot", type=click.Path(dir_okay=False), help="Fig. 8-style PNG.")
+@click.option("--plot", "plot", metavar="FILE.png", help="Fig. 8-style PNG.")
 @click.option("--quiet", is_flag=True, help="No progress lines.")
 @click.pass_context
 def simulate(ctx, sweep, preset, sets, shape, amplitude, t0, duration, frequency, offset, t_end, n_steps, T_s,
@@ -247,6 +261,9 @@ def simulate(ctx, sweep, preset, sets, shape, amplitude, t0, duration, frequency
         file_format(output)
     if plot and not plot.lower().endswith(".png"):
         raise InputError(f"--plot {plot}: expected a .png file name")
+    for opt, path in (("--output", output), ("--plot", plot)):
+        if path:
+            check_writable(path, opt)  # before simulating
     vals, n, T_s_set = _points(sweep, preset, sets)
     T_s_opt = "--T-s"
     if T_s_set is not None:
@@ -265,6 +282,8 @@ def simulate(ctx, sweep, preset, sets, shape, amplitude, t0, duration, frequency
         raise InputError(f"--set: {e}") from None
     if i_max is not None and not i_max > 0:
         raise InputError(f"--i-max: must be > 0 [A], got {i_max:g}")
+    if not (B_env >= 0 and np.isfinite(B_env)):  # also when no nonlinear effect is on
+        raise InputError(f"--B-env: must be a finite number >= 0 [N m s/rad], got {B_env:g}")
     try:
         cmd = Command(shape, amplitude, t0, duration, frequency, offset)
         nl = None
@@ -276,6 +295,7 @@ def simulate(ctx, sweep, preset, sets, shape, amplitude, t0, duration, frequency
     except InputError as e:
         raise _renamed(e, T_s_opt) from None
     samples = len(range(0, grid.n_steps + 1, decimate))
+    _check_memory(grid.n_steps, n, T_s_opt if T_s is not None else "--n-steps")
     kw = {"t_end": t_end, "n_steps": n_steps, "T_s": T_s, "method": method, "nonlinear": nl, "decimate": decimate}
     try:
         traj = _simulate_batch(run, params, n, quiet, samples, command=cmd, **kw)

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from rtobjax.cli.common import check_writable, safe
 from rtobjax.cli.main import cli
 from rtobjax.errors import InputError
 
@@ -26,6 +27,13 @@ from rtobjax.errors import InputError
 @click.option("--coordinator", metavar="HOST:PORT", help="Address of process 0 (implies --distributed).")
 @click.option("--num-processes", type=int, help="Number of processes (implies --distributed).")
 @click.option("--process-id", type=int, help="This process' index (implies --distributed).")
+@click.option(
+    "--init-timeout",
+    type=float,
+    default=300.0,
+    show_default=True,
+    help="Seconds a process waits for all the others to join (multi-process only); then one error line.",
+)
 @click.option(
     "--merge-timeout",
     type=float,
@@ -47,6 +55,7 @@ def sweep(
     coordinator,
     num_processes,
     process_id,
+    init_timeout,
     merge_timeout,
     no_merge,
     no_space_check,
@@ -58,9 +67,10 @@ def sweep(
     if resume and force:
         raise InputError("--resume and --force: choose one")
     spec = load_sweep(sweep_file)
+    check_writable(output)
     share = None
     if distributed or coordinator or num_processes is not None or process_id is not None:
-        share = _init_distributed(coordinator, num_processes, process_id)
+        share = _init_distributed(coordinator, num_processes, process_id, init_timeout)
     label = spec.name if share is None else f"{spec.name} [process {share[0]}/{share[1]}]"
     prog = None if quiet else _LazyProgress(label)
     _make_parent(output)
@@ -85,24 +95,75 @@ def _make_parent(output):
         raise InputError(f"--output {output}: cannot create folder {parent} ({e.strerror or e})") from None
 
 
-def _init_distributed(coordinator, num_processes, process_id):
+def _check_coordinator(coordinator: str) -> str:
+    """``HOST:PORT`` (``[IPv6]:PORT`` too), checked before JAX sees it."""
+    bad = f"--coordinator {coordinator!r}: expected HOST:PORT with a port in 1..65535, e.g. node01:12345"
+    host, sep, port = coordinator.rpartition(":")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise InputError(bad)
+    if any(c.isspace() or not c.isprintable() for c in host) or any(c in host for c in "/@?#[]"):
+        raise InputError(bad)
+    return coordinator
+
+
+#: the rule for a process that died in a multi-process sweep
+RESTART_RULE = "restart every process with --resume (the parts continue where they stopped)"
+
+
+def _init_distributed(coordinator, num_processes, process_id, init_timeout=300.0):
+    """``jax.distributed.initialize`` with every option checked first, and a
+    bounded wait: a process whose peers never join (a lone restart after
+    another process died: JAX's coordination service does not take a
+    restarted process back into a running job) exits with one error line
+    after ``init_timeout`` s, saying to restart every process. JAX's own
+    deadline ends the process with a fatal log rather than an exception, so
+    a watchdog thread (the call releases the GIL) ends it first."""
+    import os
+    import sys
+    import threading
+
     import jax
 
+    if not (init_timeout > 0 and init_timeout < 1e7):
+        raise InputError(f"--init-timeout {init_timeout:g}: must be > 0 [s]")
     kw = {}
-    if coordinator:
-        kw["coordinator_address"] = coordinator
+    if coordinator is not None:
+        kw["coordinator_address"] = _check_coordinator(coordinator)
     if num_processes is not None:
         if num_processes < 1:
             raise InputError(f"--num-processes {num_processes}: must be >= 1")
         kw["num_processes"] = num_processes
     if process_id is not None:
-        if num_processes is not None and not (0 <= process_id < num_processes):
-            raise InputError(f"--process-id {process_id}: must be in [0, {num_processes})")
+        if process_id < 0 or (num_processes is not None and process_id >= num_processes):
+            hi = f"[0, {num_processes})" if num_processes is not None else ">= 0"
+            raise InputError(f"--process-id {process_id}: must be in {hi}")
         kw["process_id"] = process_id
+    who = f"process {process_id}" if process_id is not None else "this process"
+    msg = (
+        f"rtobjax: error: --distributed: {who} waited {init_timeout:g} s (--init-timeout) and not every "
+        f"process joined{f' the coordinator {coordinator}' if coordinator else ''}; if a process died, "
+        f"{RESTART_RULE}: a lone restarted process cannot rejoin"
+    )
+
+    def give_up():
+        try:
+            sys.stderr.write(msg + "\n")
+            sys.stderr.flush()
+        finally:
+            os._exit(2)
+
+    timer = threading.Timer(init_timeout, give_up)
+    timer.daemon = True
+    timer.start()
     try:
-        jax.distributed.initialize(**kw)
+        # JAX's deadline after ours, so that the watchdog speaks first
+        jax.distributed.initialize(**kw, initialization_timeout=int(init_timeout) + 60)
     except (ValueError, RuntimeError) as e:
-        raise InputError(f"--distributed: jax.distributed.initialize failed: {e}") from None
+        raise InputError(f"--distributed: jax.distributed.initialize failed: {e}; {RESTART_RULE}") from None
+    finally:
+        timer.cancel()
     return jax.process_index(), jax.process_count()
 
 
@@ -115,8 +176,14 @@ def merge(parts, output, force, no_space_check):
     """Merge the per-process parts (ATLAS.h5.p{i}of{n}.part) of a multi-process sweep."""
     from rtobjax.sweeping.store import merge_parts
 
+    check_writable(output)
     merge_parts(list(parts), output, force=force, check_space=not no_space_check)
     click.echo(f"wrote {output}", err=True)
+
+
+def _echo(line: str) -> None:
+    """A line of ``info``: what it prints is read from a file, so escaped (:func:`safe`)."""
+    click.echo(safe(line))
 
 
 class _LazyProgress:
@@ -150,44 +217,44 @@ def info(atlas_file):
     if not Path(atlas_file).exists():
         sts = scratch_status(atlas_file)
         if sts:
-            click.echo(f"{atlas_file}: sweep not finished; finish with `rtobjax sweep ... --resume`")
+            _echo(f"{atlas_file}: sweep not finished; finish with `rtobjax sweep ... --resume`")
             for st in sts:
                 i, n = st["share"]
                 who = "single process" if n == 1 else f"process {i} of {n}"
-                click.echo(f"  {st['path']}: {who}, {st['done']}/{st['total']} chunks done")
+                _echo(f"  {st['path']}: {who}, {st['done']}/{st['total']} chunks done")
             return
     with open_atlas(atlas_file) as a:
         at = a.attrs
-        click.echo(f"atlas   {atlas_file}")
-        click.echo(
+        _echo(f"atlas   {atlas_file}")
+        _echo(
             f"sweep   {at.get('sweep_name')} (sha256 {str(at.get('sweep_sha256'))[:12]}), "
             f"created {at.get('created')}, rtobjax {at.get('rtobjax_version')}"
         )
-        click.echo(f"loop    {a.loop} (sha256 {str(at.get('loop_sha256', ''))[:12]})")
+        _echo(f"loop    {a.loop} (sha256 {str(at.get('loop_sha256', ''))[:12]})")
         desc = str(at.get("loop_description", ""))
         if desc:
-            click.echo("\n".join("        " + ln for ln in desc.splitlines()[1:]))
-        click.echo(f"points  {int(np.prod(a.shape)):,} = " + " x ".join(f"{k}[{len(v)}]" for k, v in a.axes.items()))
-        click.echo("axes")
+            _echo("\n".join("        " + ln for ln in desc.splitlines()[1:]))
+        _echo(f"points  {int(np.prod(a.shape)):,} = " + " x ".join(f"{k}[{len(v)}]" for k, v in a.axes.items()))
+        _echo("axes")
         for k, v in a.axes.items():
-            click.echo(_fmt_axis(k, v, a.units))
-        click.echo("fixed   " + ", ".join(f"{k}={v:g}" for k, v in a.fixed.items()))
-        click.echo("metrics " + ", ".join(a.metrics))
+            _echo(_fmt_axis(k, v, a.units))
+        _echo("fixed   " + ", ".join(f"{k}={v:g}" for k, v in a.fixed.items()))
+        _echo("metrics " + ", ".join(a.metrics))
         s = summarize(a)
         if "stable" not in s:
             if "stable" in a.metrics:
-                click.echo(f"stable by full Routh-Hurwitz:             {100 * stable_fraction(a):.2f} %")
+                _echo(f"stable by full Routh-Hurwitz:             {100 * stable_fraction(a):.2f} %")
             return
-        click.echo(f"stable by the paper's criterion (f1 > 0): {100 * s['stable_paper']:.2f} %")
-        click.echo(f"stable by full Routh-Hurwitz:             {100 * s['stable']:.2f} %")
-        click.echo(f"paper says stable, actually unstable:     {100 * s['paper_only']:.2f} % of points")
+        _echo(f"stable by the paper's criterion (f1 > 0): {100 * s['stable_paper']:.2f} %")
+        _echo(f"stable by full Routh-Hurwitz:             {100 * s['stable']:.2f} %")
+        _echo(f"paper says stable, actually unstable:     {100 * s['paper_only']:.2f} % of points")
         if s["stable_paper"] > 0:
-            click.echo(f"  = {100 * s['paper_only'] / s['stable_paper']:.2f} % of the points the paper calls stable")
-        click.echo(f"stable but f1 <= 0:                       {100 * s['true_only']:.2f} %")
+            _echo(f"  = {100 * s['paper_only'] / s['stable_paper']:.2f} % of the points the paper calls stable")
+        _echo(f"stable but f1 <= 0:                       {100 * s['true_only']:.2f} %")
         if "marginal" in a.metrics:
-            click.echo(f"marginal (verdict within rounding):       {100 * s['marginal']:.4f} %")
+            _echo(f"marginal (verdict within rounding):       {100 * s['marginal']:.4f} %")
         if s["paper_only"] > 0:
-            click.echo("where they disagree (fraction of points with f1 > 0 but unstable, by axis value):")
+            _echo("where they disagree (fraction of points with f1 > 0 but unstable, by axis value):")
             for ax, d in s["by_axis"].items():
                 vals, fr = d["values"], d["paper_only"]
                 if len(vals) <= 8:
@@ -198,7 +265,7 @@ def info(atlas_file):
                         f"max {100 * fr[i]:.1f}% at {vals[i]:g}, min {100 * np.nanmin(fr):.1f}%, "
                         f"mean {100 * np.nanmean(fr):.1f}%"
                     )
-                click.echo(f"  {ax:<6} {cells}")
+                _echo(f"  {ax:<6} {cells}")
 
 
 @cli.command()

@@ -46,6 +46,8 @@ Bad options raise :class:`~rtobjax.errors.InputError` naming
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from rtobjax.errors import InputError
@@ -111,8 +113,22 @@ def time_settings(options: dict):
         grid = check_grid(o["t_end"], n)
     except InputError as e:
         raise e.within("options.time") from None
-    if o["i_max"] < 0:
-        raise InputError(f"must be > 0 [A] (0: no limit), got {o['i_max']:g}", field="options.time.i_max")
+    # checked whether or not the nonlinear loop is on (a nan or a negative value is a typo, not "off")
+    rules = {
+        "i_max": (0, "a finite number > 0 [A] (0: no limit)"),
+        "tau_c": (0, "a finite number >= 0 [N m] (0: none)"),
+        "B_env": (0, "a finite number >= 0 [N m s/rad]"),
+        "theta_c": (None, "a finite number [rad]"),
+    }
+    for key, (lo, rule) in rules.items():
+        v = o[key]
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, (int, float))
+            or not math.isfinite(v)
+            or (lo is not None and v < lo)
+        ):
+            raise InputError(f"must be {rule}, got {v!r}", field=f"options.time.{key}")
     sub = o["substeps"]
     if isinstance(sub, float) and sub.is_integer():
         sub = int(sub)

@@ -93,7 +93,7 @@ from typing import Any
 
 import numpy as np
 
-from rtobjax.errors import InputError
+from rtobjax.errors import InputError, safe
 
 __all__ = [
     "BANDS",
@@ -1004,7 +1004,8 @@ def to_markdown(g: Guidelines, level: int = 2) -> str:
             f"{_pt(r.recommended)} |"
         )
     L.append("")
-    return "\n".join(L) + "\n"
+    # names and attributes come from atlases: no control characters (terminal escapes) in the report
+    return safe("\n".join(L) + "\n")
 
 
 def guidelines_markdown(paths_or_atlases, *, level: int = 2, **options) -> str:

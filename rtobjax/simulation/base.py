@@ -65,6 +65,8 @@ class Command:
             object.__setattr__(self, name, float(v))
         if self.t0 < 0:
             raise InputError(f"must be >= 0, got {self.t0:g}", field="t0")
+        if self.duration < 0:
+            raise InputError(f"must be >= 0 [s], got {self.duration:g}", field="duration")
         if self.shape == "ramp" and self.duration <= 0:
             raise InputError(f"must be > 0 for a ramp, got {self.duration:g}", field="duration")
         if self.shape == "sine" and self.frequency <= 0:

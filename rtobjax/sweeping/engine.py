@@ -343,10 +343,18 @@ class Progress:
         if final:
             line += f" in {now - self.t_start:.1f} s"
         elif np.isfinite(eta):  # no rate yet (the first count): no ETA
-            line += f" {rate:.3g} {self.unit}/s ETA {time.strftime('%H:%M:%S', time.gmtime(eta))}"
+            line += f" {rate:.3g} {self.unit}/s ETA {format_eta(eta)}"
         if first and not final:
             line += note
         self._write(line, final)
+
+
+def format_eta(seconds: float) -> str:
+    """``HH:MM:SS``, with days in front past 24 h (``3d 04:05:06``)."""
+    s = int(round(max(0.0, seconds)))
+    d, s = divmod(s, 86400)
+    hms = f"{s // 3600:02d}:{s // 60 % 60:02d}:{s % 60:02d}"
+    return f"{d}d {hms}" if d else hms
 
 
 def _count(n) -> str:

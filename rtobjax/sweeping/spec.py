@@ -40,6 +40,7 @@ import hashlib
 import json
 import math
 import os
+import stat
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -147,6 +148,16 @@ def _control_char(text: str, allow: str = "") -> str | None:
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and validate a sweep file."""
     path = Path(path)
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such sweep file") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot read sweep file: {e.strerror or e}") from None
+    if not stat.S_ISREG(st.st_mode):  # a FIFO or a device would block or never end
+        kind = {stat.S_IFDIR: "a folder", stat.S_IFIFO: "a FIFO", stat.S_IFCHR: "a device", stat.S_IFBLK: "a device",
+                stat.S_IFSOCK: "a socket"}.get(stat.S_IFMT(st.st_mode), "special")  # fmt: skip
+        raise InputError(f"{path}: not a regular file ({kind}); expected a sweep file (.toml)")
     try:
         text = path.read_text()
     except FileNotFoundError:
