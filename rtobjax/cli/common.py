@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import errno
 import os
-import tempfile
 from pathlib import Path
 
 import click
 
+from rtobjax.atomic import atomic_output
 from rtobjax.errors import InputError, safe
 from rtobjax.sweeping.engine import Status
 
@@ -120,18 +120,8 @@ def make_parent(path, opt: str = "--output") -> Path:
 def write_text_atomic(path, text: str) -> Path:
     """Write ``text`` to ``path`` so that it appears complete or not at all."""
     p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", dir=str(p.parent))
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, p)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_output(p) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
     return p
 
 

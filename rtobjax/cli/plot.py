@@ -3,12 +3,11 @@ study end to end)."""
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import click
 
+from rtobjax.atomic import atomic_output
 from rtobjax.cli.common import check_writable, make_parent, output_option, wrote
 from rtobjax.cli.main import cli
 from rtobjax.errors import InputError
@@ -103,18 +102,8 @@ def plot(atlas_file, metric, x, y, where, nearest, surface, facet, output, width
 
 def _save_atomic(plots, fig, out: Path):
     """Save ``fig`` beside ``out``, then rename: the figure appears whole or not at all."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=out.suffix, dir=str(out.parent))
-    os.close(fd)
-    try:
+    with atomic_output(out) as tmp:
         plots.save(fig, tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 @cli.command()

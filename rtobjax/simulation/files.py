@@ -25,12 +25,11 @@ read it the same way.
 from __future__ import annotations
 
 import datetime
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from rtobjax.atomic import atomic_output
 from rtobjax.errors import InputError
 
 __all__ = ["TRAJECTORY_VARIABLES", "FORMATS", "file_format", "write_trajectories"]
@@ -135,21 +134,11 @@ def write_trajectories(
     data = {k: np.atleast_2d(np.asarray(getattr(traj, k), dtype=np.float64)) for k in TRAJECTORY_VARIABLES}
     n = data["tau_cmd"].shape[0]
     pvals = {k: np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) for k, v in params._asdict().items()}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix, dir=str(path.parent))
-    os.close(fd)
-    try:
+    with atomic_output(path) as tmp:
         if fmt == "csv":
             _write_csv(tmp, t, data, pvals, n)
         else:
             _write_netcdf(tmp, t, data, pvals, n, cmd, T_s, method, nonlinear, loop, history)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 

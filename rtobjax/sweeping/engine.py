@@ -276,6 +276,19 @@ def metric_kinds(spec: SweepSpec) -> dict[str, str]:
     return out
 
 
+def _write_line(out, line: str, final: bool) -> None:
+    """Write a status line to ``out.stream``: on a terminal rewritten in place
+    (``out.width`` remembers the last line's length, so a shorter one blanks
+    its tail), elsewhere one line per update."""
+    if out.tty:
+        pad = " " * max(0, out.width - len(line))
+        out.stream.write("\r" + line + pad + ("\n" if final else ""))
+        out.width = 0 if final else len(line)
+    else:
+        out.stream.write(line + "\n")
+    out.stream.flush()
+
+
 class Progress:
     """Progress line on stderr: percentage, ``done/total unit``, rate and ETA (a
     new line every few seconds when stderr is not a terminal, so logs stay
@@ -312,13 +325,7 @@ class Progress:
             self(done, total)
 
     def _write(self, line: str, final: bool):
-        if self.tty:
-            pad = " " * max(0, self.width - len(line))
-            self.stream.write("\r" + line + pad + ("\n" if final else ""))
-            self.width = 0 if final else len(line)
-        else:
-            self.stream.write(line + "\n")
-        self.stream.flush()
+        _write_line(self, line, final)
 
     def __call__(self, done: int, total: int):
         now = time.perf_counter()
@@ -378,14 +385,7 @@ class Status:
     def __call__(self, text: str, final: bool = False) -> None:
         if not self.enabled:
             return
-        line = f"{self.label}: {text}"
-        if self.tty:
-            pad = " " * max(0, self.width - len(line))
-            self.stream.write("\r" + line + pad + ("\n" if final else ""))
-            self.width = 0 if final else len(line)
-        else:
-            self.stream.write(line + "\n")
-        self.stream.flush()
+        _write_line(self, f"{self.label}: {text}", final)
 
     def done(self, text: str = "") -> None:
         el = time.perf_counter() - self.t0
