@@ -32,9 +32,8 @@ import numpy as np
 
 from rtobjax.errors import InputError
 from rtobjax.loops.base import Loop, state_space
-from rtobjax.numerics.gain import max_stable_gain
 from rtobjax.numerics.polynomial import charpoly, routh, ss_numerator
-from rtobjax.numerics.polyroots import roots
+from rtobjax.numerics.polyroots import max_stable_gain, roots
 from rtobjax.numerics.roots import pow2_below_inverse
 
 __all__ = [

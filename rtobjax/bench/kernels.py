@@ -34,9 +34,8 @@ def run(quick: bool = False) -> str:
     from rtobjax.bench.loops import _filtered, _rigid
     from rtobjax.loops import RIGID, state_space
     from rtobjax.loops.examples import FILTERED8
-    from rtobjax.numerics.gain import max_stable_gain
     from rtobjax.numerics.polynomial import charpoly, routh
-    from rtobjax.numerics.polyroots import roots
+    from rtobjax.numerics.polyroots import max_stable_gain, roots
 
     n = SIZES[quick]
     reps = 2 if quick else 3
