@@ -407,14 +407,14 @@ class Atlas:
         return to_dataset(self.axes, self.fixed, {k: self[k] for k in self.metrics}, loop, attrs)
 
     def __repr__(self):
-        from rtobjax.sweeping.labelled import _summary
+        from rtobjax.sweeping.labelled import summary_line
 
-        return f"<Atlas {os.path.basename(self.path)}: {_summary(self.axes, self.metrics, self.loop)}>"
+        return f"<Atlas {os.path.basename(self.path)}: {summary_line(self.axes, self.metrics, self.loop)}>"
 
     def _repr_html_(self):
-        from rtobjax.sweeping.labelled import _html
+        from rtobjax.sweeping.labelled import summary_html
 
-        return _html(f"Atlas {os.path.basename(self.path)}", self.axes, self.fixed, self.metrics, self.loop)
+        return summary_html(f"Atlas {os.path.basename(self.path)}", self.axes, self.fixed, self.metrics, self.loop)
 
 
 def open_atlas(path: str) -> Atlas:

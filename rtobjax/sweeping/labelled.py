@@ -18,7 +18,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-__all__ = ["SweepResult", "to_dataset"]
+__all__ = ["SweepResult", "to_dataset", "summary_line", "summary_html"]
 
 
 def _xarray():
@@ -98,18 +98,19 @@ class SweepResult(Mapping):
         return to_dataset(s.axes, s.fixed, self._data, s.loop, attrs)
 
     def __repr__(self):
-        return f"<SweepResult {self.spec.name}: {_summary(self.spec.axes, list(self._data), self.spec.loop.name)}>"
+        return f"<SweepResult {self.spec.name}: {summary_line(self.spec.axes, list(self._data), self.spec.loop.name)}>"
 
     def _repr_html_(self):
-        return _html(f"SweepResult {self.spec.name}", self.spec.axes, self.spec.fixed, list(self._data), self.loop.name)
+        s = self.spec
+        return summary_html(f"SweepResult {s.name}", s.axes, s.fixed, list(self._data), s.loop.name)
 
 
-def _summary(axes, metrics, loop) -> str:
+def summary_line(axes, metrics, loop) -> str:
     shape = " x ".join(str(len(v)) for v in axes.values()) or "1"
     return f"loop {loop}, {shape} ({', '.join(axes)}), {len(metrics)} metrics"
 
 
-def _html(title, axes, fixed, metrics, loop) -> str:
+def summary_html(title, axes, fixed, metrics, loop) -> str:
     from rtobjax.metrics import METRICS as REGISTRY
 
     e = html.escape
