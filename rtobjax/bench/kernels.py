@@ -31,7 +31,7 @@ def run(quick: bool = False) -> str:
     import jax
 
     from rtobjax.analysis import generic as g
-    from rtobjax.bench.loops import _filtered, _rigid
+    from rtobjax.bench.loops import filtered_points, rigid_points
     from rtobjax.loops import RIGID, state_space
     from rtobjax.loops.examples import FILTERED8
     from rtobjax.numerics.polynomial import charpoly, routh
@@ -51,7 +51,7 @@ def run(quick: bool = False) -> str:
         "|---|---:|---:|",
     ]
     cols = {}
-    for name, loop, pts in (("rigid", RIGID, _rigid(n)), ("filtered8", FILTERED8, _filtered(n))):
+    for name, loop, pts in (("rigid", RIGID, rigid_points(n)), ("filtered8", FILTERED8, filtered_points(n))):
         A = jax.jit(v(lambda q, loop=loop: state_space(loop, q)[0]))(pts)
         c = jax.jit(v(charpoly))(A)
         P, Q = jax.jit(v(lambda q, loop=loop: g.gain_polys(loop, q, False)))(pts)

@@ -21,13 +21,13 @@ from rtobjax.bench import best_of, machine
 SIZES = {False: (400_000, 100_000, 100_000, 20_000, 10_000_000), True: (20_000, 5_000, 5_000, 2_000, 200_000)}
 
 
-def _rigid(n, seed=0):
+def rigid_points(n, seed=0):
     from rtobjax.bench import random_points
 
     return random_points(n, seed=seed)
 
 
-def _filtered(n, seed=0):
+def filtered_points(n, seed=0):
     import jax.numpy as jnp
 
     from rtobjax.loops.examples import FILTERED8
@@ -45,7 +45,7 @@ def _filtered(n, seed=0):
     return type(p)(*(jnp.broadcast_to(jnp.asarray(v, float), (n,)) for v in p))
 
 
-def _two_inertia(n, seed=0):
+def two_inertia_points(n, seed=0):
     import jax.numpy as jnp
 
     from rtobjax.loops import TWO_INERTIA
@@ -75,28 +75,28 @@ def run(quick: bool = False) -> str:
     reps = 2 if quick else 3
     rows = []
 
-    p = _rigid(n_g)
+    p = rigid_points(n_g)
     t = best_of(lambda: jax.block_until_ready(analyze(p, RIGID, generic_path=True)), reps)
     rows.append(("rigid", "generic path, `analyze(p, RIGID, generic_path=True)`", n_g, t))
     t = best_of(lambda: jax.block_until_ready(analyze(p)), reps)
     rows.append(("rigid", "closed-form path, `analyze(p)`", n_g, t))
-    A4 = np.asarray(jax.jit(jax.vmap(lambda q: closed_loop(RIGID, q).A))(_rigid(n_np4, seed=1)))
+    A4 = np.asarray(jax.jit(jax.vmap(lambda q: closed_loop(RIGID, q).A))(rigid_points(n_np4, seed=1)))
     t = best_of(lambda: np.linalg.eigvals(A4), reps)
     rows.append(("rigid", "numpy `eigvals`, batched (N,4,4) state matrices", n_np4, t))
 
-    p8 = _filtered(n_8, seed=2)
+    p8 = filtered_points(n_8, seed=2)
     t = best_of(lambda: jax.block_until_ready(analyze(p8, FILTERED8)), reps)
     rows.append(("filtered8", "generic path, `analyze(p, FILTERED8)`", n_8, t))
-    A8 = np.asarray(jax.jit(jax.vmap(lambda q: closed_loop(FILTERED8, q).A))(_filtered(n_np8, seed=3)))
+    A8 = np.asarray(jax.jit(jax.vmap(lambda q: closed_loop(FILTERED8, q).A))(filtered_points(n_np8, seed=3)))
     t = best_of(lambda: np.linalg.eigvals(A8), reps)
     rows.append(("filtered8", "numpy `eigvals`, batched (N,8,8) state matrices", n_np8, t))
 
     from rtobjax.loops import TWO_INERTIA
 
-    p6 = _two_inertia(n_8, seed=5)
+    p6 = two_inertia_points(n_8, seed=5)
     t = best_of(lambda: jax.block_until_ready(analyze(p6, TWO_INERTIA)), reps)
     rows.append(("two_inertia", "`analyze(p, TWO_INERTIA)` (closed-form polynomial, generic roots)", n_8, t))
-    A6 = np.asarray(jax.jit(jax.vmap(lambda q: closed_loop(TWO_INERTIA, q).A))(_two_inertia(n_np8, seed=6)))
+    A6 = np.asarray(jax.jit(jax.vmap(lambda q: closed_loop(TWO_INERTIA, q).A))(two_inertia_points(n_np8, seed=6)))
     t = best_of(lambda: np.linalg.eigvals(A6), reps)
     rows.append(("two_inertia", "numpy `eigvals`, batched (N,6,6) state matrices", n_np8, t))
 
