@@ -44,17 +44,35 @@ def fused(tree):
     and float leaves may mix, but the float leaves must share one precision:
     XLA rejects a variadic reduce over float32 and float64 together),
     unchanged, computed in a single XLA fusion (see the module docstring).
-    Identity on values; use it where several outputs share elementwise work."""
+    Identity on values; use it where several outputs share elementwise work.
+
+    Differentiable: its JVP is the identity on the tangents (``lax.reduce``
+    with a custom body has no JVP rule of its own), so ``jax.grad`` and
+    ``jax.jacfwd`` pass through it; integer and bool leaves get no tangent."""
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     if len(leaves) < 2:
         return tree
     leaves = [jnp.asarray(x) for x in leaves]
     shape = jnp.broadcast_shapes(*(x.shape for x in leaves))
+    out = _fused_leaves(tuple(jnp.broadcast_to(x, shape) for x in leaves))
+    return jax.tree_util.tree_unflatten(treedef, list(out))
+
+
+@jax.custom_jvp
+def _fused_leaves(leaves):
     ops, inits = [], []
     for x in leaves:
-        lo = jnp.asarray(_lowest(x.dtype), x.dtype)
-        x = jnp.broadcast_to(x, shape)
         ops.append(jnp.concatenate([x[None], x[None]]))
-        inits.append(lo)
-    out = lax.reduce(ops, inits, lambda a, b: tuple(lax.max(u, v) for u, v in zip(a, b, strict=True)), (0,))
-    return jax.tree_util.tree_unflatten(treedef, list(out))
+        inits.append(jnp.asarray(_lowest(x.dtype), x.dtype))
+    return tuple(lax.reduce(ops, inits, lambda a, b: tuple(lax.max(u, v) for u, v in zip(a, b, strict=True)), (0,)))
+
+
+@_fused_leaves.defjvp
+def _fused_jvp(primals, tangents):
+    (leaves,), (dots,) = primals, tangents
+    out = _fused_leaves(leaves)
+    # instantiate symbolic zeros (ad_util.Zero) so the tangent tree matches
+    dots = tuple(
+        jnp.zeros_like(x) if type(d).__name__ == "Zero" else d for x, d in zip(leaves, dots, strict=True)
+    )
+    return out, dots
