@@ -27,6 +27,7 @@ from rtobjax.loops.rigid.params import FIELDS, PRESETS, UNITS, Params, validate 
 from rtobjax.loops.rigid.stability import (  # noqa: E402
     MARGINAL_RTOL,
     METRICS,
+    first_unstable_K_p,
     max_stable_K_p,
     minimum_phase,
     routh,
@@ -69,6 +70,7 @@ __all__ = [
     "char_poly_kp",
     "closed_loop",
     "evaluate",
+    "first_unstable_K_p",
     "get_loop",
     "load_sweep",
     "max_stable_K_p",

@@ -164,8 +164,8 @@ def _zeros_lhp(num, c):
 def analyze_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.ndarray]:
     """The generic stability report of one point (scalar fields): ``stable``,
     ``spectral_abscissa`` [1/s], ``damping_ratio``, ``natural_frequency``
-    [rad/s], ``marginal``, ``max_stable_K_p``, ``minimum_phase``, ``valid``.
-    ``closed_form=False`` ignores the loop's closed-form polynomial (the
+    [rad/s], ``marginal``, ``max_stable_K_p``, ``first_unstable_K_p``,
+    ``minimum_phase``, ``valid``. ``closed_form=False`` ignores the loop's closed-form polynomial (the
     state-space path throughout). Invalid points give NaN and ``False``,
     never an exception."""
     valid = loop.valid(p)
@@ -196,6 +196,7 @@ def analyze_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.ndar
         "natural_frequency": jnp.where(valid, mag[0], nan),
         "marginal": r.marginal & valid,
         "max_stable_K_p": jnp.where(valid, limits.sup_stable, nan),
+        "first_unstable_K_p": jnp.where(valid, limits.first_unstable, nan),
         "minimum_phase": mp & valid,
         "valid": valid,
     }

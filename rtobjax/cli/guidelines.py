@@ -21,7 +21,7 @@ from rtobjax.errors import InputError
     type=float,
     default=2.0,
     show_default=True,
-    help="Requirement: max_stable_K_p >= FACTOR * K_p.",
+    help="Requirement: first_unstable_K_p (max_stable_K_p in older atlases) >= FACTOR * K_p.",
 )
 @click.option(
     "--min-bandwidth",

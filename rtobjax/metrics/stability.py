@@ -22,7 +22,16 @@ METRICS: tuple[Metric, ...] = (
     Metric("damping_ratio", "float", "1", "smallest damping ratio of the closed-loop poles", "stability", -1),
     Metric("natural_frequency", "float", "rad s-1", "modulus of the pole with the largest real part", "stability"),
     Metric("marginal", "bool", "", "verdict within rounding tolerance of the boundary", "stability"),
-    Metric("max_stable_K_p", "float", "kg-1 m-2", "largest stable K_p with the other parameters fixed", "stability"),
+    Metric(
+        "max_stable_K_p", "float", "kg-1 m-2", "supremum of the stable K_p with the other parameters fixed", "stability"
+    ),
+    Metric(
+        "first_unstable_K_p",
+        "float",
+        "kg-1 m-2",
+        "least K_p at which the loop is unstable, the other parameters fixed",
+        "stability",
+    ),
     Metric("minimum_phase", "bool", "", "zeros of tau_ext_hat/tau_cmd in the open left half plane", "stability"),
     Metric("valid", "bool", "", "parameters valid at this point", "stability"),
 )

@@ -42,6 +42,7 @@ coefficient ranges of the paper's sweeps and far beyond.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -199,6 +200,34 @@ def cubic_max_real_root(a, b, c):
 
 
 def cubic_real_roots(a, b, c, d, newton: int = 2):
+    """Real roots of ``a k^3 + b k^2 + c k + d`` (see :func:`_cubic_real_roots`).
+    Differentiable by implicit differentiation: a simple finite root ``r``
+    moves by ``-(da r^3 + db r^2 + dc r + dd) / p'(r)``; a missing root
+    (``inf``) and a multiple one get tangent 0."""
+    return _cubic_real_roots_diff(newton, a, b, c, d)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _cubic_real_roots_diff(newton, a, b, c, d):
+    return _cubic_real_roots(a, b, c, d, newton)
+
+
+@_cubic_real_roots_diff.defjvp
+def _cubic_real_roots_jvp(newton, primals, tangents):
+    a, b, c, d = primals
+    da, db, dc, dd = tangents
+    out = _cubic_real_roots_diff(newton, a, b, c, d)
+    dots = []
+    for r in out:
+        ok = jnp.isfinite(r)
+        z = jnp.where(ok, r, 0.0)
+        dp = ((da * z + db) * z + dc) * z + dd
+        dpz = (3.0 * a * z + 2.0 * b) * z + c
+        dots.append(jnp.where(ok, -_safe_div(dp, dpz), 0.0))
+    return out, tuple(dots)
+
+
+def _cubic_real_roots(a, b, c, d, newton: int = 2):
     """Real roots of ``a k^3 + b k^2 + c k + d`` (real scalars) as three arrays;
     a root that does not exist or is not real is ``inf``.
 
@@ -336,7 +365,54 @@ def _refits(a1, b1, a2, b2, cs):
     return out
 
 
+def _splits(cs):
+    """Factorisations read off the coefficients when the roots fall into groups
+    of very different moduli (the Newton polygon of ``log|c_k|``, Bini 1996):
+    two large and two small roots, ``(t^2 + c3 t + c2)(t^2 + (c1/c2) t + c0/c2)``;
+    one large, two middle and one small, ``(t + c3)(t + c0/c1)`` times
+    ``t^2 + (c2/c3) t + c1/c3``. Each is exact to first order in the ratio of
+    the groups' moduli, so Newton then converges in a few steps where the
+    closed form, forward and reverse, has lost the middle roots to cancellation
+    (poles spanning ~13 decades, or a root at 0)."""
+    c3, c2, c1, c0 = cs
+    i2, i3, i1 = _safe_div(1.0, c2), _safe_div(1.0, c3), _safe_div(1.0, c1)
+    small = c0 * i1
+    return [
+        (c3, c2, c1 * i2, c0 * i2),
+        (c3 + small, c3 * small, c2 * i3, c1 * i3),
+    ]
+
+
 def quartic_factors(a4, a3, a2, a1, a0, iters: int = 3) -> QuadFactors:
+    """Real quadratic factors of ``a4 s^4 + ... + a0`` (see :func:`_quartic_factors`).
+
+    Differentiable (``jax.grad``, ``jax.jacfwd``) by implicit differentiation:
+    the factors satisfy ``a4 prod(factors) = a``, so their tangent solves
+    ``J d(factors) = d(a / a4)`` with ``J`` the Jacobian of the product (the
+    closed-form solve of the Newton step). The solver's scalings, bit tricks
+    and candidate selection are then never differentiated. Where the factors
+    share a root (``J`` singular) the tangent is 0; the roots are not
+    differentiable there."""
+    return QuadFactors(*_quartic_factors_diff(iters, a4, a3, a2, a1, a0))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _quartic_factors_diff(iters, a4, a3, a2, a1, a0):
+    return tuple(_quartic_factors(a4, a3, a2, a1, a0, iters))
+
+
+@_quartic_factors_diff.defjvp
+def _quartic_factors_jvp(iters, primals, tangents):
+    a4, a3, a2, a1, a0 = primals
+    f = _quartic_factors_diff(iters, *primals)
+    da4, da3, da2, da1, da0 = tangents
+    ia4 = 1.0 / a4
+    # tangent of the monic coefficients b_k = a_k / a4
+    db = [(dak - ak * ia4 * da4) * ia4 for ak, dak in ((a3, da3), (a2, da2), (a1, da1), (a0, da0))]
+    return f, _factor_solve(*f, *db)
+
+
+def _quartic_factors(a4, a3, a2, a1, a0, iters: int = 3) -> QuadFactors:
     """Real quadratic factors of ``a4 s^4 + a3 s^3 + a2 s^2 + a1 s + a0``
     (real scalars, ``a4 != 0``). See the module docstring for the method.
 
@@ -379,6 +455,7 @@ def quartic_factors(a4, a3, a2, a1, a0, iters: int = 3) -> QuadFactors:
     # factor t'^2 + g t' + h of the reverse is t^2 + (g/h) t + 1/h here
     ih1, ih2 = _safe_div(1.0, h1), _safe_div(1.0, h2)
     cands += _refits(g1 * ih1, ih1, g2 * ih2, ih2, cs)
+    cands += _splits(cs)
     best = cands[0]
     err = _backward_error(_residual(*best, *cs), weights)
     for cand in cands[1:]:
@@ -418,7 +495,27 @@ def _newton_factors(a1, b1, a2, b2, err, cs, inv):
     """One safeguarded Newton step on the factorisation; ``err`` is the
     backward error of the current factors, returned updated."""
     r1, r2, r3, r4 = _residual(a1, b1, a2, b2, *cs)
-    # Jacobian solve in closed form (sympy); det = resultant of the factors
+    d1, e1, d2, e2 = _factor_solve(a1, b1, a2, b2, r1, r2, r3, r4)
+    n1, m1, n2, m2 = a1 + d1, b1 + e1, a2 + d2, b2 + e2
+    # safeguard: an ill-conditioned Jacobian (nearly shared roots) can throw the
+    # step far off; keep it only if it does not raise the backward error
+    e = _backward_error(_residual(n1, m1, n2, m2, *cs), inv)
+    better = e <= err
+    return (
+        jnp.where(better, n1, a1),
+        jnp.where(better, m1, b1),
+        jnp.where(better, n2, a2),
+        jnp.where(better, m2, b2),
+        jnp.minimum(e, err),
+    )
+
+
+def _factor_solve(a1, b1, a2, b2, r1, r2, r3, r4):
+    """The change ``(d al1, d be1, d al2, d be2)`` of the factors that changes
+    the monic product's coefficients ``(c3, c2, c1, c0)`` by ``(r1..r4)`` to
+    first order: the Jacobian of the product solved in closed form (sympy);
+    its determinant is the resultant of the two factors (0 where they share a
+    root: the change is then 0, not inf)."""
     det = a1 * a1 * b2 - a1 * a2 * b1 - a1 * a2 * b2 + a2 * a2 * b1 + (b1 - b2) ** 2
     x1 = (
         a1 * a1 * b2 * r1
@@ -458,18 +555,7 @@ def _newton_factors(a1, b1, a2, b2, err, cs, inv):
     )
     idet = _safe_div(1.0, det)
     x1 = x1 * idet
-    n1, m1, n2, m2 = a1 + x1, b1 + y1 * idet, a2 + (r1 - x1), b2 + y2 * idet
-    # safeguard: an ill-conditioned Jacobian (nearly shared roots) can throw the
-    # step far off; keep it only if it does not raise the backward error
-    e = _backward_error(_residual(n1, m1, n2, m2, *cs), inv)
-    better = e <= err
-    return (
-        jnp.where(better, n1, a1),
-        jnp.where(better, m1, b1),
-        jnp.where(better, n2, a2),
-        jnp.where(better, m2, b2),
-        jnp.minimum(e, err),
-    )
+    return x1, y1 * idet, r1 - x1, y2 * idet
 
 
 def quartic_roots(a4, a3, a2, a1, a0, iters: int = 3):

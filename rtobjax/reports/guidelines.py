@@ -37,9 +37,10 @@ non-marginal point with the most negative ``spectral_abscissa``;
 e.g. ``inf``, broken by the more negative spectral abscissa; ``n_ties`` and
 the ties' ratio range reported); ``recommended``: the point with the most
 negative spectral abscissa among the stable, non-marginal points meeting the
-requirement ``max_stable_K_p >= kp_factor * K_p`` (default 2: K_p may double,
-a 6 dB gain margin, provided the stable K_p set is an interval, which the
-atlas cannot tell) and, when the atlas has a bandwidth metric and
+requirement ``first_unstable_K_p >= kp_factor * K_p`` (default 2: K_p may
+double from the design's value, a 6 dB gain margin, before the first loss of
+stability; atlases written before ``first_unstable_K_p`` existed use
+``max_stable_K_p``, exact only where the stable K_p set is an interval) and, when the atlas has a bandwidth metric and
 ``min_bandwidth`` is given, ``bandwidth >= min_bandwidth``, and, when
 ``max_cutoff`` is given (a sample-rate limit), ``g_d, g_r <= max_cutoff``.
 ``stable_ratio_range`` / ``unstable_ratio_range``: the rho spanned by the
@@ -365,12 +366,22 @@ def _argbest(mask, primary, secondary=None):
     return np.unravel_index(flat[k], mask.shape)
 
 
-def _requirement_text(kp_factor, have_mk, bw_metric, min_bandwidth, max_cutoff=None):
+def _gain_metric(have) -> str | None:
+    """The metric the ``kp_factor`` requirement reads: ``first_unstable_K_p``
+    (the gain at which raising K_p first loses stability), or, in atlases
+    without it, ``max_stable_K_p``."""
+    for m in ("first_unstable_K_p", "max_stable_K_p"):
+        if m in have:
+            return m
+    return None
+
+
+def _requirement_text(kp_factor, gain_metric, bw_metric, min_bandwidth, max_cutoff=None):
     parts = ["stable", "not marginal"]
     if max_cutoff is not None:
         parts.append(f"g_d, g_r <= {max_cutoff:g} rad/s")
-    if have_mk and kp_factor is not None:
-        parts.append(f"max_stable_K_p >= {kp_factor:g} * K_p")
+    if gain_metric and kp_factor is not None:
+        parts.append(f"{gain_metric} >= {kp_factor:g} * K_p")
     if bw_metric and min_bandwidth is not None:
         parts.append(f"{bw_metric} >= {min_bandwidth:g}")
     return ", ".join(parts)
@@ -391,15 +402,18 @@ def slice_guidelines(
     have = set(atlas.metrics)
     bw_metric = _bandwidth_metric(atlas, bandwidth_metric)
     want = ["stable"] + [
-        m for m in ("stable_paper", "spectral_abscissa", "max_stable_K_p", "marginal", "valid") if m in have
+        m
+        for m in ("stable_paper", "spectral_abscissa", "max_stable_K_p", "first_unstable_K_p", "marginal", "valid")
+        if m in have
     ]
     if bw_metric:
         want.append(bw_metric)
+    gain_metric = _gain_metric(have)
     g_d = np.asarray(atlas.axes["g_d"], dtype=np.float64)
     g_r = np.asarray(atlas.axes["g_r"], dtype=np.float64)
     ratio = _ratio_grid(g_d, g_r)
     bands = _band_masks(ratio)
-    req = _requirement_text(kp_factor, "max_stable_K_p" in have, bw_metric, min_bandwidth, max_cutoff)
+    req = _requirement_text(kp_factor, gain_metric, bw_metric, min_bandwidth, max_cutoff)
     out = []
     for idx, pl in _planes(atlas, want):
         params = {k: float(v) for k, v in atlas.fixed.items()}
@@ -452,8 +466,8 @@ def slice_guidelines(
                 {"n_ties": int(ties.sum()), "ratio_range": [float(rt.min()), float(rt.max())]},
             )
         meets = good.copy()
-        if mk is not None and kp_factor is not None:
-            meets &= mk >= kp_factor * params["K_p"]
+        if gain_metric is not None and kp_factor is not None:
+            meets &= pl[gain_metric] >= kp_factor * params["K_p"]
         if bw is not None and min_bandwidth is not None:
             meets &= bw >= min_bandwidth
         if max_cutoff is not None:

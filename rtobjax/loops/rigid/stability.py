@@ -67,6 +67,8 @@ __all__ = [
     "routh_stable",
     "routh_point",
     "max_stable_K_p",
+    "first_unstable_K_p",
+    "gain_limits",
     "minimum_phase",
 ]
 
@@ -84,6 +86,7 @@ METRICS: tuple[str, ...] = (
     "natural_frequency",
     "marginal",
     "max_stable_K_p",
+    "first_unstable_K_p",
     "minimum_phase",
     "valid",
 )
@@ -153,15 +156,20 @@ def routh_point(p: Params) -> dict[str, jnp.ndarray]:
 
 def _marginal(c: CharPoly, P: CharPoly, Q: CharPoly, K_p):
     """``marginal``: some quantity that decides the verdict (``H2``, ``Delta3``,
-    a coefficient ``a_k = p_k + K_p q_k``, k < 4) is within ``MARGINAL_RTOL``
+    a coefficient ``a_k = p_k + K_p q_k``, k < 4, ``a_0`` included: a pole at
+    s = 0, from K_env = 0 or K_p = 0, is marginal) is within ``MARGINAL_RTOL``
     of zero relative to the sum of the absolute values of its terms (the
     module docstring). Written as ``|x| < RTOL * sum`` rather than as the
     ratio ``routh`` returns: the same test without 6 divisions per point."""
     H2, D3, sH2, sD3 = _hurwitz(c)
     t = MARGINAL_RTOL
     m = (jnp.abs(H2) < t * sH2) | (jnp.abs(D3) < t * sD3)
-    for pk, qk in zip(P[:4], Q[:4]):
-        m = m | (jnp.abs(pk + K_p * qk) < t * (jnp.abs(pk) + jnp.abs(K_p * qk) + 1e-300))
+    # CharPoly is (a4, a3, a2, a1, a0); a4 = J does not depend on K_p
+    for pk, qk in zip(P[1:], Q[1:], strict=True):
+        # <=, not < with a tiny floor: an exactly zero coefficient (K_env = 0
+        # or K_p = 0 makes a0 = 0) is marginal, and a 1e-300 floor times RTOL
+        # is subnormal, flushed to zero on XLA CPU
+        m = m | (jnp.abs(pk + K_p * qk) <= t * (jnp.abs(pk) + jnp.abs(K_p * qk)))
     return m
 
 
@@ -182,6 +190,24 @@ def max_stable_K_p(p: Params):
     """Supremum of the K_p > 0 that make the loop stable, the other parameters
     fixed: ``inf`` where every large K_p is stable, 0 where no K_p > 0 is.
     Elementwise: any broadcast shape, under ``vmap`` or not; [1/(kg m^2)].
+    The first of :func:`gain_limits`; see there for the method."""
+    return gain_limits(p)[0]
+
+
+def first_unstable_K_p(p: Params):
+    """The least K_p > 0 at which the loop is unstable, the other parameters
+    fixed: the gain at which a user raising K_p from 0 loses stability (0
+    where it is unstable for every small K_p > 0, ``inf`` where every K_p > 0
+    is stable); [1/(kg m^2)]. Equals :func:`max_stable_K_p` where the stable
+    set is one interval; below it where the set has gaps (a tiny mismatch,
+    e.g. ``J_n = J (1 - 1e-15)``, can make it unstable from K_p ~ 13 to 1e20
+    and stable again beyond 1e22: the supremum is then ``inf``, this is 13).
+    The second of :func:`gain_limits`."""
+    return gain_limits(p)[1]
+
+
+def gain_limits(p: Params):
+    """``(max_stable_K_p, first_unstable_K_p)`` of each point (see those).
 
     Exact up to root-finding. The coefficients are affine in K_p, ``a_k = p_k
     + K_p q_k`` (:func:`rtobjax.model.char_poly_kp`), so ``Delta3 = a1 H2 - a3^2
@@ -242,8 +268,15 @@ def max_stable_K_p(p: Params):
     lo = [lo_all] + b
     hi = b + [hi_all]
     last = jnp.full_like(d0, -1.0)
+    # first unstable: 0 when the affine conditions fail on (0, L); else the
+    # left end of the first non-empty interval that is unstable, or U if none
+    first = jnp.where(lo_all > 0, 0.0, hi_all)
+    run = lo_all <= 0
     for lo_k, hi_k in zip(lo, hi, strict=True):
-        mid = jnp.where(jnp.isfinite(hi_k), 0.5 * (lo_k + hi_k), 2.0 * lo_k + 1.0)
+        # the verdicts are piecewise constant: no derivative through them (and
+        # the power-of-two scaling below has none)
+        lo_s, hi_s = jax.lax.stop_gradient(lo_k), jax.lax.stop_gradient(hi_k)
+        mid = jnp.where(jnp.isfinite(hi_s), 0.5 * (lo_s + hi_s), 2.0 * lo_s + 1.0)
         # the verdict is invariant under positive scaling of the polynomial:
         # scale by 2^-e ~ 1/max(1, mid) so that Delta3 (cubic in K_p) cannot
         # overflow at a representative far out (breakpoints near -p_k/q_k with
@@ -251,10 +284,13 @@ def max_stable_K_p(p: Params):
         inv = jnp.where(mid > 1.0, pow2_below_inverse(mid), 1.0)  # mid * inv in [1, 2)
         t = mid * inv
         st = routh(CharPoly(*(pk * inv + t * qk for pk, qk in zip(P, Q, strict=True))))[2]
-        st = st & jnp.isfinite(mid) & (hi_k > lo_k)
+        st = st & jnp.isfinite(mid) & (hi_s > lo_s)
         # intervals come in increasing order: a later stable one overrides
         last = jnp.where(st, hi_k, last)
-    return jnp.where(last < 0, 0.0, last)
+        bad = ~st & (hi_k > lo_k)
+        first = jnp.where(run & bad, lo_k, first)
+        run = run & ~bad
+    return jnp.where(last < 0, 0.0, last), first
 
 
 def _safe_neg_ratio(pk, qk):
@@ -285,6 +321,7 @@ def analyze_point(p: Params) -> dict[str, jnp.ndarray]:
     c = char_poly(p)
     f1, c1, stable, paper, _ = routh(c)
     P, Q = char_poly_kp(p)
+    gains = gain_limits(p)
     f = quartic_factors(*c, iters=3)
     # per factor: spectral abscissa, min damping, modulus of the dominant root
     best_re, zeta, wn = -jnp.inf, jnp.inf, jnp.nan
@@ -312,7 +349,8 @@ def analyze_point(p: Params) -> dict[str, jnp.ndarray]:
         "damping_ratio": zeta,
         "natural_frequency": wn,
         "marginal": _marginal(c, P, Q, p.K_p),
-        "max_stable_K_p": max_stable_K_p(p),
+        "max_stable_K_p": gains[0],
+        "first_unstable_K_p": gains[1],
         "minimum_phase": minimum_phase(p),
     }
     out = {k: (v & valid) if v.dtype == jnp.bool_ else jnp.where(valid, v, nan) for k, v in out.items()}
