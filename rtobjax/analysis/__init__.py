@@ -71,6 +71,24 @@ def _by_blocks(point, flat):
     return jax.tree.map(lambda *vs: jnp.concatenate(vs), *parts) if len(parts) > 1 else parts[0]
 
 
+def _traced(params) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(params))
+
+
+def _evaluate(point, loop: Loop, params):
+    """``point`` over every point of ``params`` -> (outputs over flat points,
+    the broadcast shape). Concrete input is validated and run in compiled
+    blocks; traced input (inside ``jit``, ``grad``, ``vmap``) is vmapped
+    directly, without validation: invalid points give NaN there."""
+    if _traced(params):
+        flat, shape = flat_params(params)
+        if all(x.ndim == 0 for x in flat):
+            flat = type(flat)(*(jnp.reshape(x, (1,)) for x in flat))
+        return vmap_points(point, flat), shape
+    flat, shape = _flat(loop, params)
+    return _by_blocks(point, flat), shape
+
+
 def _flat(loop: Loop, params):
     loop.validate(params)
     flat, shape = flat_params(params)
@@ -92,12 +110,9 @@ def analyze(params, loop: Loop | str = RIGID, *, generic_path: bool = False) -> 
         from rtobjax.loops.rigid.stability import analyze as rigid_analyze
 
         return rigid_analyze(params)
-    flat, shape = _flat(loop, params)
-    if generic_path:  # the state-space path throughout, no fast path, no closed form
-        point = _generic_point(loop)
-    else:
-        point = _point(loop)
-    out = _by_blocks(point, flat)
+    # generic_path: the state-space path throughout, no fast path, no closed form
+    point = _generic_point(loop) if generic_path else _point(loop)
+    out, shape = _evaluate(point, loop, params)
     return {k: v.reshape(shape) for k, v in out.items()}
 
 
@@ -124,8 +139,8 @@ def poles(params, loop: Loop | str = RIGID) -> jnp.ndarray:
         from rtobjax.loops.rigid.stability import poles as rigid_poles
 
         return rigid_poles(params)
-    flat, shape = _flat(loop, params)
-    return _by_blocks(_poles_point(loop), flat).reshape(shape + (loop.n_states,))
+    out, shape = _evaluate(_poles_point(loop), loop, params)
+    return out.reshape(shape + (loop.n_states,))
 
 
 @functools.cache
@@ -145,5 +160,5 @@ def zeros(params, loop: Loop | str = RIGID, output: str | None = None) -> jnp.nd
         raise InputError(
             f"loop {loop.name} has no signal {output!r} (signals: {', '.join(loop.signals)})", field="output"
         )
-    flat, shape = _flat(loop, params)
-    return _by_blocks(_zeros_point(loop, output), flat).reshape(shape + (loop.n_states,))
+    out, shape = _evaluate(_zeros_point(loop, output), loop, params)
+    return out.reshape(shape + (loop.n_states,))
