@@ -377,10 +377,15 @@ def _splits(cs):
     c3, c2, c1, c0 = cs
     i2, i3, i1 = _safe_div(1.0, c2), _safe_div(1.0, c3), _safe_div(1.0, c1)
     small = c0 * i1
-    return [
-        (c3, c2, c1 * i2, c0 * i2),
-        (c3 + small, c3 * small, c2 * i3, c1 * i3),
-    ]
+    out = []
+    for f in ((c3, c2, c1 * i2, c0 * i2), (c3 + small, c3 * small, c2 * i3, c1 * i3)):
+        # one Newton step before the selection: a split is only first-order
+        # accurate, and a candidate of smaller initial backward error can be
+        # one whose Newton steps then stall (two close roots in different
+        # factors), e.g. roots 4e5, 18.4, 17.9, 1e-8
+        d = _factor_solve(*f, *_residual(*f, *cs))
+        out.append(tuple(x + dx for x, dx in zip(f, d, strict=True)))
+    return out
 
 
 def quartic_factors(a4, a3, a2, a1, a0, iters: int = 3) -> QuadFactors:
