@@ -6,6 +6,13 @@ returns :data:`rtobjax.step_metrics.METRICS` (accumulated on line, nothing per
 time step is kept). The model is chosen statically from the options: the
 nonlinear RK4 loop when any of ``i_max > 0``, ``contact = true`` (at
 ``theta_c``) or ``tau_c > 0`` is set, else the exact linear loop.
+``step_unstable``: the nonlinear loop's RK4 step (``dt / substeps``) is
+outside RK4's stability region for the point's fastest decaying mode
+(:mod:`rtobjax.simulation.nonlinear`): the point has NaN float metrics and
+``diverged`` False, since the blow-up is numerical; raise ``substeps``. A
+sweep runs the option's fixed ``substeps`` (the parameters are traced);
+:func:`rtobjax.time_metrics` instead raises them per point as needed.
+Always False for the exact (linear, digital) models.
 
 ``time_digital``: the same metrics (same names: a sweep asks for one of
 ``time`` / ``time_digital``, not both) for the sampled-data loop of
@@ -31,7 +38,7 @@ Only ``i_max`` of the nonlinear options applies. Options (sweep file
 ``B_env``           0.0         environment's share of B [N m s/rad]
 ``tau_c``           0.0         Coulomb friction [N m]; 0: none
 ``omega_s``         0.01        Coulomb smoothing speed [rad/s]
-``substeps``        4           RK4 steps per grid step
+``substeps``        4           RK4 steps per grid step (fixed in a sweep)
 ``diverge_limit``   1e6         blow-up threshold, in units of the command size
 ``growth_ratio``    1.5         growth test (see rtobjax.step_metrics)
 ==================  ==========  ===============================================
@@ -56,7 +63,7 @@ from rtobjax.metrics.registry import Metric
 from rtobjax.simulation import loop_time
 from rtobjax.simulation.digital import check_method, digital_metrics_swept, digital_point
 from rtobjax.simulation.nonlinear import Nonlinear
-from rtobjax.simulation.simulate import Command, check_grid, linear_metrics_point, metric_options
+from rtobjax.simulation.simulate import Command, check_grid, exact, linear_metrics_point, metric_options
 
 __all__ = ["TIME", "TIME_DIGITAL", "DIGITAL", "TIME_OPTIONS", "DIGITAL_OPTIONS", "time_settings"]
 
@@ -191,15 +198,15 @@ def _time(loop, p, extra):
     cmd, grid, nl, mkw, o = time_settings(extra)
     T_s = extra.get("T_s")
     if loop.name != "rigid":  # any loop: the continuous linear loop through its state space
-        return loop_time.linear_metrics_point(loop, p, cmd, grid, metric_options(cmd, grid.n_steps, **mkw))
+        return exact(loop_time.linear_metrics_point(loop, p, cmd, grid, metric_options(cmd, grid.n_steps, **mkw)))
     if T_s is not None:
         i_max = None if nl is None else nl.i_max
-        return digital_metrics_swept(p, cmd, T_s, grid.t_end, grid.n_steps, o["method"], i_max, **mkw)
+        return exact(digital_metrics_swept(p, cmd, T_s, grid.t_end, grid.n_steps, o["method"], i_max, **mkw))
     if nl is not None:
         from rtobjax.simulation.nonlinear import nonlinear_metrics_point
 
         return nonlinear_metrics_point(p, cmd, grid, nl, metric_options(cmd, grid.n_steps, **mkw))
-    return linear_metrics_point(p, cmd, grid, metric_options(cmd, grid.n_steps, **mkw))
+    return exact(linear_metrics_point(p, cmd, grid, metric_options(cmd, grid.n_steps, **mkw)))
 
 
 def _digital(loop, p, extra):
@@ -220,6 +227,13 @@ def _metrics(group: str) -> tuple[Metric, ...]:
         Metric("iae", "float", "N m s", "integral of the absolute force error", group),
         Metric("peak_current", "float", "A", "largest absolute current", group),
         Metric("diverged", "bool", "", "step response blew up or kept growing", group),
+        Metric(
+            "step_unstable",
+            "bool",
+            "",
+            "integrator step outside RK4's stability region: result not trusted",
+            group,
+        ),
     )
 
 

@@ -72,7 +72,5 @@ def _fused_jvp(primals, tangents):
     (leaves,), (dots,) = primals, tangents
     out = _fused_leaves(leaves)
     # instantiate symbolic zeros (ad_util.Zero) so the tangent tree matches
-    dots = tuple(
-        jnp.zeros_like(x) if type(d).__name__ == "Zero" else d for x, d in zip(leaves, dots, strict=True)
-    )
+    dots = tuple(jnp.zeros_like(x) if type(d).__name__ == "Zero" else d for x, d in zip(leaves, dots, strict=True))
     return out, dots

@@ -61,8 +61,12 @@ degree 2..12 built from random real roots and conjugate pairs whose moduli
 span up to 13 decades, with exact zero roots mixed in, every root is within
 ``max(1e-9 |r|, 100 b(r))`` of the 50-digit root ``r`` (``b`` the bound above,
 evaluated at ``r``); measured worst ratio ~2e-3 of that limit over 1000 cases
-per degree. Derivatives (:func:`roots` has a custom JVP) are those of simple
-roots, ``dz = -dp(z) / p'(z)``; a root with ``p'(z) = 0`` gets a zero tangent.
+per degree. Derivatives (:func:`roots` has a custom JVP: implicit
+differentiation of ``p(z) = 0``) are those of simple roots, ``dz = -dp(z) /
+p'(z)`` with ``dp`` the polynomial of the tangent coefficients; a root with
+``p'(z) = 0`` gets a zero tangent. The rule is itself differentiable, so
+``jax.hessian`` works; the bit-level power-of-two scalings enter through
+``stop_gradient`` (they are exact constant scales).
 
 Speed notes (XLA CPU). XLA has no multi-output loop fusion: each stage's
 outputs go through :func:`_fused` (a variadic reduce), stages are cut where a
@@ -96,6 +100,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from .fusion import fused
 from .polynomial import routh_stable
 
 __all__ = ["GainLimits", "ITERATIONS", "damping_and_frequency", "max_stable_gain", "roots", "spectral_abscissa"]
@@ -114,9 +119,10 @@ def _layout(dtype):
 
 
 def _pow2(k, dtype):
-    """``2**k`` for integer ``k`` (clipped to the normal range), from the exponent bits."""
+    """``2**k`` for integer ``k`` (clipped to the normal range), from the exponent bits.
+    A constant scale: no derivative flows through ``k``."""
     itype, bias, mant = _layout(dtype)
-    k = jnp.clip(jnp.asarray(k).astype(itype), 1 - bias, bias)
+    k = jnp.clip(lax.stop_gradient(jnp.asarray(k)).astype(itype), 1 - bias, bias)
     return lax.bitcast_convert_type((k + bias) << mant, dtype)
 
 
@@ -127,15 +133,17 @@ def _times_pow2(x, k):
 
 
 def _expo(x):
-    """``floor(log2 |x|)`` of a normal ``x`` as an integer (exponent bits)."""
+    """``floor(log2 |x|)`` of a normal ``x`` as an integer (exponent bits; piecewise
+    constant, so it is read from ``stop_gradient(x)``)."""
     itype, bias, mant = _layout(x.dtype)
-    return ((lax.bitcast_convert_type(x, itype) >> mant) & (2 * bias + 1)) - bias
+    return ((lax.bitcast_convert_type(lax.stop_gradient(x), itype) >> mant) & (2 * bias + 1)) - bias
 
 
 def _log2_rough(x):
-    """``log2 |x|`` to within 0.09 (the bit pattern read as a number); -4*bias for 0."""
+    """``log2 |x|`` to within 0.09 (the bit pattern read as a number); -4*bias for 0.
+    Only for starting points: not differentiated (``stop_gradient``)."""
     itype, bias, mant = _layout(x.dtype)
-    b = lax.bitcast_convert_type(jnp.abs(x), itype).astype(x.dtype)
+    b = lax.bitcast_convert_type(jnp.abs(lax.stop_gradient(x)), itype).astype(x.dtype)
     return jnp.where(x == 0, -4.0 * bias, b * (2.0**-mant) - bias)
 
 
@@ -154,27 +162,15 @@ def _fused(xs):
     XLA's CPU backend has no multi-output loop fusion: each output of a kernel
     would recompute the work it shares with the others. A variadic ``reduce``
     (``max`` over two copies of each value, bitwise the value itself) is the one
-    fusion with several results. The fusion pass still refuses to fuse a value
-    that feeds more than 15 outputs ("code duplication too high") and any
-    producer of a divide or sqrt with several users, so stages are cut at
-    most ``_SINKS`` outputs wide and every shared quotient goes through
-    :func:`_one_use`."""
+    fusion with several results (:func:`rtobjax.numerics.fusion.fused`, whose
+    JVP is the identity, so derivatives of any order pass through). The fusion
+    pass still refuses to fuse a value that feeds more than 15 outputs ("code
+    duplication too high") and any producer of a divide or sqrt with several
+    users, so stages are cut at most ``_SINKS`` outputs wide and every shared
+    quotient goes through :func:`_one_use`."""
     if len(xs) < 2:
         return list(xs)
-    xs = [jnp.asarray(x) for x in xs]
-    ops = [jnp.stack([x, x]) for x in xs]
-    inits = [
-        jnp.asarray(
-            False
-            if x.dtype == jnp.bool_
-            else jnp.iinfo(x.dtype).min
-            if jnp.issubdtype(x.dtype, jnp.integer)
-            else -jnp.inf,
-            x.dtype,
-        )
-        for x in xs
-    ]
-    return list(lax.reduce(ops, inits, lambda a, b: tuple(lax.max(u, v) for u, v in zip(a, b)), (0,)))
+    return list(fused([jnp.asarray(x) for x in xs]))
 
 
 def _one_use(x):
@@ -476,11 +472,11 @@ def _roots_jvp(primals, tangents):
     (c,), (dc,) = primals, tangents
     c = _as_float(c)
     dc = jnp.asarray(dc, c.dtype)
-    re, im = _point_cv(c)
+    re, im = roots(c)  # itself, not _point_cv: higher derivatives go through this rule again
     n = c.shape[-1] - 1
-    # dz = -dp(z) / p'(z) (simple roots), evaluated at t = z / 2^e, 2^e ~ max |z|
+    # dz = -dp(z) / p'(z) (simple roots), evaluated at t = z / 2^e, 2^e ~ max |z| (a constant scale)
     fin = jnp.isfinite(re)
-    az = jnp.where(fin, jnp.abs(re) + jnp.abs(im), 0)
+    az = lax.stop_gradient(jnp.where(fin, jnp.abs(re) + jnp.abs(im), 0))
     e = _expo(jnp.maximum(jnp.max(az), jnp.finfo(c.dtype).tiny))
     tr = jnp.where(fin, re * _pow2(-e, c.dtype), 0)
     ti = jnp.where(fin, im * _pow2(-e, c.dtype), 0)

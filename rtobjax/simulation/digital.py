@@ -35,6 +35,16 @@ construction of two models. ``spectral_radius = max |eig(Phi)|``; the loop is
 stable iff it is < 1. ``digital_abscissa = log(spectral_radius) / T_s`` [1/s]
 is comparable with the continuous ``spectral_abscissa`` (they agree as
 ``T_s -> 0``).
+
+Derivatives. :func:`digital_point` is differentiable with ``jax.grad`` and
+``jax.jacfwd`` with respect to every field (and ``T_s``): ``Phi`` is a
+smooth function of them (the plant's ``expm``, the filter coefficients) and
+the eigenvalue of largest modulus, from ``jnp.linalg.eigvals`` (LAPACK
+``geev``, CPU), has JAX's derivative of a simple eigenvalue, ``dlambda =
+u^H dPhi v / u^H v`` (left and right eigenvectors ``u``, ``v``). A
+defective (repeated, non-diagonalisable) eigenvalue has no such derivative.
+The step metrics' derivatives are those documented in
+:mod:`rtobjax.simulation.step_metrics`.
 """
 
 from __future__ import annotations

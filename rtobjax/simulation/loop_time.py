@@ -90,6 +90,16 @@ digits when ``rho`` is close to 1); it tends to the continuous spectral
 abscissa as ``T_s -> 0``. The two small inverses (``M`` above) are
 Gauss-Jordan elimination with partial pivoting, unrolled for the static size
 (:func:`inverse`).
+
+Derivatives. Everything is differentiable with ``jax.grad`` and
+``jax.jacfwd`` with respect to the loop's fields (and ``T_s``): the step
+metrics as documented in :mod:`rtobjax.simulation.step_metrics` (sample
+times are piecewise constant, derivative 0), the spectral radius and the
+digital abscissa through :func:`~rtobjax.numerics.polyroots.roots`, whose
+custom JVP is the implicit derivative of a simple root, ``dmu = -dc(mu) /
+c'(mu)`` (``dc``: the polynomial of the tangent coefficients). Where the
+largest ``|lambda|`` belongs to two eigenvalues that are not a conjugate
+pair, the maximum has a kink and the derivative is that of one of them.
 """
 
 from __future__ import annotations

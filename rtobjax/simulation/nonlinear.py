@@ -24,19 +24,54 @@ not output separately (it is ``tau_env - (B - B_env) omega - Coulomb``).
 Integrator: classic RK4 (Hairer, Norsett & Wanner, *Solving ODEs I*, II.1)
 with ``substeps`` steps of ``h = dt / substeps`` per output sample; the
 command is evaluated at the RK4 stage times. Default ``substeps = 4``: with
-the default grid (``dt = 0.5 ms``) ``h = 125 us``, so ``|lambda| h < 2.78`` (the
-RK4 stability limit on the real axis) holds for ``|lambda| < 2.2e4`` rad/s,
-above every pole of the paper's parameter sets (the fastest is ~1.2e3
-rad/s). Smooth cases converge at 4th order as ``h`` halves, the
-non-smooth ones (clip, contact opening) at >= 1st order;
-``tests/test_nonlinear.py`` checks both, and :func:`convergence_error`
-estimates the error of a run by comparing it with a run at ``h / 2``.
+the default grid (``dt = 0.5 ms``) ``h = 125 us``. Smooth cases converge at
+4th order as ``h`` halves, the non-smooth ones (clip, contact opening) at
+>= 1st order; ``tests/test_nonlinear.py`` checks both, and
+:func:`convergence_error` estimates the error of a run by comparing it with
+a run at ``h / 2``.
+
+Step size against the loop's fastest mode. RK4 applied to ``x' = lambda x``
+multiplies ``x`` by ``R(h lambda)`` per step, ``R(z) = 1 + z + z^2/2 + z^3/6
++ z^4/24``; a decaying mode is integrated stably iff ``|R(h lambda)| <= 1``
+(on the real axis ``h |lambda| <= 2.785``, on the imaginary axis ``<=
+2 sqrt 2``; the region contains the left half-disc of radius 2.61). Outside
+it the integrated response grows without bound although the loop is stable, so a
+blow-up would be misread as physical divergence. The model switches among a
+few linear regimes (current clipped or not, contact open or closed, Coulomb
+slope ``tau_c / omega_s`` at ``omega = 0`` or 0); :func:`regime_eigenvalues`
+gives the eigenvalues of each regime's linearisation (exact quartics:
+:func:`rtobjax.char_poly` of the loop with the regime's stiffness and
+damping, or ``(s + g_d)(s + g_r)(J s^2 + B s + K)`` with the current held at
+its limit), and
+
+- :func:`step_unstable` is true when some eigenvalue with ``Re lambda < 0``
+  has ``|R(h lambda)| > 1``: the step is outside RK4's stability region and
+  the result is not trusted. The metrics (:func:`nonlinear_metrics_point`)
+  then report ``step_unstable = True``, every float metric NaN and
+  ``diverged = False``: a numerical failure is not a physical divergence.
+  (Modes with ``Re lambda >= 0`` are physically growing or marginal; they
+  are not a step-size failure.) The regimes' eigenvalues are the standard
+  linearised stiffness test; between the extreme Coulomb slopes the
+  eigenvalues move continuously and are not checked separately.
+- :func:`substeps_needed` is the step count per grid step that keeps
+  ``h max |lambda| <= STEP_TARGET`` (= 1: there ``R`` matches ``e^z`` to
+  2 % and the fastest mode decays as it should, not just stably), the
+  smallest ``substeps * 2^k``, capped at ``max(substeps, max_substeps)``
+  (default 64). :func:`rtobjax.time_metrics` and :func:`rtobjax.simulate`
+  (concrete parameters) run each point with that count, so a stiff but
+  stable loop (e.g. observer cut-offs of 3e4 rad/s on the default grid) gets a correct
+  answer at a bounded cost; only points that need more than the cap are
+  flagged. The per-point functions below (traced parameters, as in a sweep)
+  run the static ``nl.substeps`` and only flag: a static count keeps
+  ``jax.grad`` through the scan possible, and a per-point loop count would
+  run every point of a vmapped batch at the batch's largest count anyway.
+  ``max_substeps = substeps`` fixes the step everywhere.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 
 import jax
@@ -44,23 +79,40 @@ import jax.numpy as jnp
 import numpy as np
 
 from rtobjax.errors import InputError
+from rtobjax.loops.rigid.model import char_poly
 from rtobjax.loops.rigid.params import Params
+from rtobjax.numerics.polyroots import roots
 from rtobjax.simulation import step_metrics as sm
 from rtobjax.simulation.base import Command, Grid, broadcast_params, command_signal, metric_options
 
 __all__ = [
     "Nonlinear",
+    "STEP_TARGET",
     "derivative",
     "rk4_step",
+    "regime_eigenvalues",
+    "step_unstable",
+    "substeps_needed",
+    "refined",
     "simulate_nonlinear_point",
     "simulate_nonlinear_flat",
     "nonlinear_metrics_point",
     "convergence_error",
 ]
 
+#: ``h max |lambda|`` that :func:`substeps_needed` keeps (module docstring)
+STEP_TARGET = 1.0
+
+#: substeps unrolled per trip of the inner loop when ``substeps`` is large
+_UNROLL = 4
+
 
 def _num(v):
     return isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool)
+
+
+def _count(v):
+    return not isinstance(v, bool) and isinstance(v, (int, np.integer)) and v >= 1
 
 
 @dataclass(frozen=True)
@@ -69,7 +121,9 @@ class Nonlinear:
 
     ``i_max`` [A] > 0, ``theta_c`` [rad] (any finite), ``B_env`` [N m s/rad]
     in ``[0, B]``, ``tau_c`` [N m] >= 0, ``omega_s`` [rad/s] > 0,
-    ``substeps`` >= 1.
+    ``substeps`` >= 1 (RK4 steps per grid step), ``max_substeps`` >= 1: the
+    most that :func:`substeps_needed` may raise them to (taken as at least
+    ``substeps``; equal to it: a fixed step). See the module docstring.
     """
 
     i_max: float | None = None
@@ -78,6 +132,7 @@ class Nonlinear:
     tau_c: float = 0.0
     omega_s: float = 0.01
     substeps: int = 4
+    max_substeps: int = 64
 
     def __post_init__(self):
         if self.i_max is not None:
@@ -96,9 +151,11 @@ class Nonlinear:
         if not _num(self.omega_s) or not math.isfinite(self.omega_s) or self.omega_s <= 0:
             raise InputError(f"must be a finite number > 0 [rad/s], got {self.omega_s!r}", field="omega_s")
         object.__setattr__(self, "omega_s", float(self.omega_s))
-        if isinstance(self.substeps, bool) or not isinstance(self.substeps, (int, np.integer)) or self.substeps < 1:
-            raise InputError(f"must be an integer >= 1, got {self.substeps!r}", field="substeps")
-        object.__setattr__(self, "substeps", int(self.substeps))
+        for name in ("substeps", "max_substeps"):
+            v = getattr(self, name)
+            if not _count(v):
+                raise InputError(f"must be an integer >= 1, got {v!r}", field=name)
+            object.__setattr__(self, name, int(v))
 
     @property
     def active(self) -> bool:
@@ -108,6 +165,11 @@ class Nonlinear:
     @property
     def only_saturation(self) -> bool:
         return self.theta_c is None and self.tau_c == 0
+
+    @property
+    def cap(self) -> int:
+        """The most RK4 steps per grid step :func:`substeps_needed` gives."""
+        return max(self.substeps, self.max_substeps)
 
 
 def _load(p: Params, nl: Nonlinear, th, w):
@@ -160,6 +222,128 @@ def rk4_step(p: Params, nl: Nonlinear, cmd: Command, x, t, h):
     return [xi + (h / 6.0) * (a + 2.0 * b + 2.0 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4)]
 
 
+def _advance(p: Params, nl: Nonlinear, cmd: Command, x, t, h):
+    """``nl.substeps`` RK4 steps of ``h`` from ``t``: unrolled (up to
+    ``2 _UNROLL`` steps), else a loop of static length over unrolled blocks
+    of ``_UNROLL`` (bounded program size; static, so reverse-differentiable)."""
+    n = nl.substeps
+    if n <= 2 * _UNROLL or n % _UNROLL:
+        for s in range(n):
+            x = rk4_step(p, nl, cmd, x, t + s * h, h)
+        return x
+
+    def block(j, x):
+        t0 = t + (j * _UNROLL) * h
+        for s in range(_UNROLL):
+            x = rk4_step(p, nl, cmd, x, t0 + s * h, h)
+        return x
+
+    return jax.lax.fori_loop(0, n // _UNROLL, block, x)
+
+
+# --------------------------------------------------------------------------- step size
+
+
+def _regimes(p: Params, nl: Nonlinear):
+    """``(K, B)`` (stiffness, damping of the load's linearisation) of every
+    load regime: the contact closed or open, the Coulomb slope at its
+    largest (``omega = 0``) or 0 (module docstring)."""
+    zero = 0.0 * p.K_env
+    loads = [(p.K_env, p.B)] if nl.theta_c is None else [(p.K_env, p.B), (zero, p.B - nl.B_env)]
+    slopes = [0.0] if nl.tau_c == 0 else [0.0, nl.tau_c / nl.omega_s]
+    return [(K, B + c) for K, B in loads for c in slopes]
+
+
+def _plant_roots(J, B, K):
+    """Roots ``(re1, im1, re2, im2)`` of ``J s^2 + B s + K`` (``J > 0``,
+    ``B, K >= 0``), without cancellation (the larger root from ``q =
+    -(B + sqrt(disc)) / 2``, the other as ``K / q``)."""
+    disc = B * B - 4.0 * J * K
+    sq = jnp.sqrt(jnp.abs(disc))
+    q = -0.5 * (B + sq)
+    real = disc >= 0
+    r1 = jnp.where(real, q / J, -0.5 * B / J)
+    r2 = jnp.where(real, jnp.where(q != 0, K / jnp.where(q != 0, q, 1.0), 0.0), -0.5 * B / J)
+    im = jnp.where(real, 0.0, 0.5 * sq / J)
+    return r1, im, r2, -im
+
+
+def regime_eigenvalues(p: Params, nl: Nonlinear):
+    """Eigenvalues [rad/s] of every linear regime of the model at one point
+    (module docstring): ``(re, im)``, two ``(4 r,)`` arrays for ``r``
+    regimes (1 to 8, static). With the current free, the roots of the
+    regime's quartic (:func:`rtobjax.char_poly` with its ``K_env``, ``B``;
+    :func:`~rtobjax.numerics.polyroots.roots`); held at its limit, ``-g_d``,
+    ``-g_r`` and the plant's two roots (closed form). Not differentiated:
+    the step size is a discrete choice."""
+    p = jax.tree_util.tree_map(lambda v: jax.lax.stop_gradient(jnp.asarray(v, jnp.float64)), p)
+    loads = _regimes(p, nl)
+    polys = []
+    for K, B in loads:
+        cp = char_poly(p._replace(K_env=K, B=B))
+        polys.append(jnp.stack([cp.a4, cp.a3, cp.a2, cp.a1, cp.a0]))
+    re, im = jax.vmap(roots)(jnp.stack(polys))  # one solver program for all regimes
+    re, im = [re.reshape(-1)], [im.reshape(-1)]
+    if nl.i_max is not None:  # the current held at its limit: (s + g_d)(s + g_r)(J s^2 + B s + K)
+        for K, B in loads:
+            r1, i1, r2, i2 = _plant_roots(p.J, B, K)
+            re.append(jnp.stack([-p.g_d, -p.g_r, r1, r2]))
+            im.append(jnp.stack([0.0 * p.g_d, 0.0 * p.g_r, i1, i2]))
+    return jnp.concatenate(re), jnp.concatenate(im)
+
+
+def _rk4_gain2(x, y):
+    """``|R(z)|^2`` of RK4's stability function at ``z = x + i y`` (Horner)."""
+    ar, ai = 1.0 + x / 4, y / 4
+    ar, ai = 1.0 + (x * ar - y * ai) / 3, (x * ai + y * ar) / 3
+    ar, ai = 1.0 + (x * ar - y * ai) / 2, (x * ai + y * ar) / 2
+    ar, ai = 1.0 + (x * ar - y * ai), x * ai + y * ar
+    return ar * ar + ai * ai
+
+
+def step_unstable(p: Params, nl: Nonlinear, h, eig=None):
+    """True when the RK4 step ``h`` [s] is outside RK4's stability region for
+    some decaying mode of some regime (``Re lambda < 0`` and ``|R(h
+    lambda)| > 1``; module docstring). ``eig``: :func:`regime_eigenvalues`
+    if already computed. One point; a bool scalar."""
+    re, im = regime_eigenvalues(p, nl) if eig is None else eig
+    bad = (re < 0) & (_rk4_gain2(h * re, h * im) > 1.0)
+    return jnp.any(bad & jnp.isfinite(re))
+
+
+def _fastest(p: Params, nl: Nonlinear):
+    re, im = regime_eigenvalues(p, nl)
+    mag = jnp.sqrt(re * re + im * im)
+    return jnp.max(jnp.where(jnp.isfinite(mag), mag, 0.0))
+
+
+@partial(jax.jit, static_argnames=("nl",))
+def _fastest_flat(flat: Params, nl: Nonlinear):
+    return jax.vmap(lambda q: _fastest(q, nl))(flat)
+
+
+def substeps_needed(params: Params, grid: Grid, nl: Nonlinear) -> np.ndarray:
+    """RK4 steps per grid step for each point of ``params`` (concrete values;
+    int array of ``params.shape``): the smallest ``nl.substeps * 2^k`` with
+    ``(grid.dt / steps) max |lambda| <= STEP_TARGET`` over every regime's
+    eigenvalues, capped at ``nl.cap`` (module docstring). Powers of two keep
+    the number of distinct compiled kernels small."""
+    flat, shape = broadcast_params(params)
+    lam = np.asarray(_fastest_flat(flat, nl)) if flat.J.shape[0] else np.zeros(0)
+    need = np.where(np.isfinite(lam), grid.dt * lam / STEP_TARGET, 0.0)
+    k = np.ceil(np.log2(np.maximum(need / nl.substeps, 1.0)))
+    steps = np.minimum(nl.substeps * 2.0 ** np.minimum(k, 30), nl.cap)
+    return steps.astype(np.int64).reshape(shape)
+
+
+def refined(nl: Nonlinear, substeps: int) -> Nonlinear:
+    """``nl`` with ``substeps`` RK4 steps per grid step (a static setting)."""
+    return nl if substeps == nl.substeps else replace(nl, substeps=int(substeps))
+
+
+# --------------------------------------------------------------------------- simulation
+
+
 def _outputs(p, nl, x, u):
     th, w, _, _ = x
     i, teh = _current(p, nl, x, u)
@@ -174,8 +358,7 @@ def _scan(p, nl: Nonlinear, cmd, grid: Grid, step_out, acc0):
         x, acc = carry
         t = k * dt
         acc = step_out(acc, k, t, _outputs(p, nl, x, command_signal(cmd, t)))
-        for s in range(nl.substeps):  # static unroll of the substeps
-            x = rk4_step(p, nl, cmd, x, t + s * h, h)
+        x = _advance(p, nl, cmd, x, t, h)
         return (x, acc), None
 
     x0 = [jnp.zeros(())] * 4
@@ -185,25 +368,24 @@ def _scan(p, nl: Nonlinear, cmd, grid: Grid, step_out, acc0):
 
 
 def simulate_nonlinear_point(p: Params, cmd: Command, grid: Grid, nl: Nonlinear) -> dict:
-    """Trajectories of one point: dict of ``(n_steps + 1,)`` arrays."""
-
-    def step_out(acc, k, t, out):
-        return acc
-
+    """Trajectories of one point: dict of ``(n_steps + 1,)`` arrays (the
+    outputs of :data:`rtobjax.simulation.simulate.OUTPUTS`), run with the
+    static ``nl.substeps``, and the scalar ``step_unstable``
+    (:func:`step_unstable` at that step)."""
     dt = grid.dt
     h = dt / nl.substeps
 
     def body(x, k):
         t = k * dt
         out = _outputs(p, nl, x, command_signal(cmd, t))
-        for s in range(nl.substeps):
-            x = rk4_step(p, nl, cmd, x, t + s * h, h)
-        return x, out
+        return _advance(p, nl, cmd, x, t, h), out
 
     x, outs = jax.lax.scan(body, [jnp.zeros(())] * 4, jnp.arange(grid.n_steps))
     t = grid.n_steps * dt
     last = _outputs(p, nl, x, command_signal(cmd, t))
-    return {k: jnp.concatenate([outs[k], jnp.reshape(last[k], (1,))]) for k in outs}
+    res = {k: jnp.concatenate([outs[k], jnp.reshape(last[k], (1,))]) for k in outs}
+    res["step_unstable"] = step_unstable(p, nl, h)
+    return res
 
 
 @partial(jax.jit, static_argnames=("cmd", "grid", "nl"))
@@ -212,23 +394,26 @@ def simulate_nonlinear_flat(flat: Params, cmd: Command, grid: Grid, nl: Nonlinea
 
 
 def nonlinear_metrics_point(p: Params, cmd: Command, grid: Grid, nl: Nonlinear, mopts=None) -> dict:
-    """Step metrics of one point of the nonlinear loop (no trajectory kept)."""
+    """Step metrics of one point of the nonlinear loop (no trajectory kept),
+    run with the static ``nl.substeps``: the keys of
+    :data:`rtobjax.simulation.step_metrics.METRICS`, ``step_unstable``
+    included (where it is true every float metric is NaN and ``diverged``
+    False; module docstring)."""
     o = mopts if mopts is not None else metric_options(cmd, grid.n_steps)
 
     def step_out(acc, k, t, out):
         return sm.update(acc, k, t, out["tau_ext_hat"], out["tau_cmd"], out["i"], o)
 
     acc = _scan(p, nl, cmd, grid, step_out, sm.init())
-    return sm.finalize(acc, o, grid.dt)
+    return sm.finalize(acc, o, grid.dt, step_unstable(p, nl, grid.dt / nl.substeps))
 
 
 def convergence_error(params: Params, cmd: Command, grid: Grid, nl: Nonlinear):
     """Estimated integration error of ``tau_ext_hat`` per point: the largest
     difference [N m] between the run with ``nl.substeps`` and one with twice
     as many (Richardson-style; for a 4th-order method the error of the coarse
-    run is ~16/15 of this). Shape: ``params.shape``."""
-    from dataclasses import replace
-
+    run is ~16/15 of this). Both runs use those fixed counts (no
+    :func:`substeps_needed`). Shape: ``params.shape``."""
     flat, shape = broadcast_params(params)
     a = simulate_nonlinear_flat(flat, cmd, grid, nl)["tau_ext_hat"]
     b = simulate_nonlinear_flat(flat, cmd, grid, replace(nl, substeps=2 * nl.substeps))["tau_ext_hat"]

@@ -72,7 +72,7 @@ from rtobjax.simulation.digital import (
     digital_metrics_point,
     simulate_digital_flat,
 )
-from rtobjax.simulation.nonlinear import nonlinear_metrics_point, simulate_nonlinear_flat
+from rtobjax.simulation.nonlinear import nonlinear_metrics_point, refined, simulate_nonlinear_flat, substeps_needed
 
 __all__ = [
     "SHAPES",
@@ -116,8 +116,15 @@ DEFAULT_GRID = Grid()
 
 
 class Trajectory(NamedTuple):
-    """Trajectories of a batch: ``t`` is ``(n,)``; every other field is
-    ``batch_shape + (n,)`` (see :data:`OUTPUTS` and the module docstring)."""
+    """Trajectories of a batch: ``t`` is ``(n,)``; the fields of
+    :data:`OUTPUTS` are ``batch_shape + (n,)`` (see the module docstring).
+
+    ``step_unstable`` (bool, ``batch_shape``): the nonlinear RK4 loop's step
+    was outside RK4's stability region at that point, so its samples are
+    not trusted (:mod:`rtobjax.simulation.nonlinear`); always False for the
+    exact (linear, digital) models. ``rk4_substeps``: the RK4 steps per grid
+    step the nonlinear loop ran (one count for the batch), ``None`` for the
+    exact models."""
 
     t: jnp.ndarray
     tau_cmd: jnp.ndarray
@@ -126,6 +133,8 @@ class Trajectory(NamedTuple):
     i: jnp.ndarray
     tau_ext_hat: jnp.ndarray
     tau_env: jnp.ndarray
+    step_unstable: np.ndarray | None = None
+    rk4_substeps: int | None = None
 
 
 def current_gains(p: Params):
@@ -242,10 +251,15 @@ def simulate(
       :mod:`rtobjax.digital` with observer discretisation ``method``
       (``n_steps`` is then ignored: the grid is the sample grid).
     - ``nonlinear``: a :class:`rtobjax.nonlinear.Nonlinear` (current limit,
-      unilateral contact, Coulomb friction; RK4 with substeps).
+      unilateral contact, Coulomb friction; RK4 with substeps). The batch
+      runs with the largest :func:`rtobjax.simulation.nonlinear.substeps_needed`
+      of its points (at least ``nonlinear.substeps``, at most
+      ``nonlinear.cap``); points whose step is still outside RK4's stability
+      region have ``step_unstable`` set.
     - ``decimate``: keep every ``decimate``-th sample.
 
-    Returns a :class:`Trajectory`; fields ``params.shape + (n,)``.
+    Returns a :class:`Trajectory`; fields ``params.shape + (n,)``,
+    ``step_unstable`` ``params.shape``.
     """
     cmd = command if command is not None else Command()
     if not isinstance(cmd, Command):
@@ -254,16 +268,21 @@ def simulate(
         raise InputError(f"must be an integer >= 1, got {decimate!r}", field="decimate")
     grid = check_model(t_end, n_steps, T_s, method, nonlinear)
     flat, shape = broadcast_params(params)
+    substeps = None
     if T_s is not None:
         i_max = None if nonlinear is None else nonlinear.i_max
         out = simulate_digital_flat(flat, cmd, grid, method, i_max)
     elif nonlinear is not None:
-        out = simulate_nonlinear_flat(flat, cmd, grid, nonlinear)
+        substeps = nonlinear.substeps
+        if nonlinear.cap > substeps and flat.J.shape[0]:
+            substeps = int(substeps_needed(flat, grid, nonlinear).max())
+        out = simulate_nonlinear_flat(flat, cmd, grid, refined(nonlinear, substeps))
     else:
         out = _simulate_linear(flat, cmd, grid)
     t = jnp.asarray(grid.t)[::decimate]
     fields = {k: out[k][:, ::decimate].reshape(shape + (-1,)) for k in OUTPUTS}
-    return Trajectory(t=t, **fields)
+    flag = np.asarray(out["step_unstable"]).reshape(shape) if "step_unstable" in out else np.zeros(shape, bool)
+    return Trajectory(t=t, **fields, step_unstable=flag, rk4_substeps=substeps)
 
 
 def linear_metrics_point(
@@ -291,11 +310,19 @@ def _metrics_fns(cmd, grid, T_s, method, nl, mkw):
         i_max = None if nl is None else nl.i_max
         return (
             lambda q: digital_coefficients(q, grid, method),
-            lambda q, c: digital_metrics_point(q, cmd, grid, method, i_max, mo, c),
+            lambda q, c: exact(digital_metrics_point(q, cmd, grid, method, i_max, mo, c)),
         )
     if nl is not None and nl.active:
         return (lambda q: (), lambda q, c: nonlinear_metrics_point(q, cmd, grid, nl, mo))
-    return (lambda q: linear_coefficients(q, grid), lambda q, c: linear_metrics_point(q, cmd, grid, mo, c))
+    return (lambda q: linear_coefficients(q, grid), lambda q, c: exact(linear_metrics_point(q, cmd, grid, mo, c)))
+
+
+def exact(metrics: dict) -> dict:
+    """``metrics`` of an exact discretisation (no integrator step) with
+    ``step_unstable = False`` added (:data:`rtobjax.simulation.step_metrics.METRICS`)."""
+    if "step_unstable" in metrics:
+        return metrics
+    return dict(metrics, step_unstable=jnp.zeros_like(metrics["diverged"]))
 
 
 _COMPILED: dict = {}
@@ -336,7 +363,14 @@ def time_metrics(
     (a batched dot in a while loop), run from two threads at once, deadlocked
     XLA's CPU runtime (jax 0.10.2), so only the scans, which were measured
     safe, run concurrently. ``T_s`` (concrete, scalar) selects the digital
-    loop. Returns ``{metric: array of params.shape}``.
+    loop. With ``nonlinear``, each point runs with
+    :func:`rtobjax.simulation.nonlinear.substeps_needed` RK4 steps per grid
+    step (the points grouped by that count, one compiled kernel per count);
+    points still outside RK4's stability region at ``nonlinear.cap`` get
+    ``step_unstable`` (NaN float metrics, ``diverged`` False). Returns
+    ``{metric: array of params.shape}``, the keys of
+    :data:`rtobjax.simulation.step_metrics.METRICS` (``step_unstable`` False
+    for the exact models).
     """
     cmd = command if command is not None else DEFAULT_COMMAND
     grid = check_model(t_end, n_steps, T_s, method, nonlinear)
@@ -348,14 +382,36 @@ def time_metrics(
     n = flat.J.shape[0]
     if n == 0:
         return {k: np.zeros(shape, bool if kind == "bool" else np.float64) for k, kind in sm.METRICS.items()}
+    mkw = tuple(sorted(metric_kw.items()))
+    flat = Params(*(np.asarray(v) for v in flat))
+    if T_s is None and nonlinear is not None and nonlinear.active and nonlinear.cap > nonlinear.substeps:
+        need = substeps_needed(flat, grid, nonlinear)
+        parts = [(refined(nonlinear, int(s)), np.flatnonzero(need == s)) for s in np.unique(need)]
+    else:
+        parts = [(nonlinear, None)]
+    out: dict = {}
+    for nl, idx in parts:
+        sub = flat if idx is None else Params(*(v[idx] for v in flat))
+        res = _blocks(sub, (cmd, grid, T_s, method, nl, mkw), block, workers)
+        for k, v in res.items():
+            if k not in out:
+                out[k] = np.empty(n, v.dtype)
+            out[k][slice(None) if idx is None else idx] = v
+    return {k: v.reshape(shape) for k, v in out.items()}
+
+
+def _blocks(flat: Params, key, block: int, workers: int) -> dict:
+    """The metrics of the points ``flat`` (fields ``(n,)``, numpy) for the
+    static settings ``key = (cmd, grid, T_s, method, nonlinear, metric
+    items)``, in blocks and waves on ``workers`` threads (:func:`time_metrics`)."""
+    n = flat.J.shape[0]
     # block: a power of two (>= 64) so that few distinct shapes get compiled
     blk = min(block, max(64, 1 << (n - 1).bit_length()))
     nb = -(-n // blk)
     idx = np.minimum(np.arange(nb * blk), n - 1)  # pad by repeating the last point
-    arrs = Params(*(np.asarray(v)[idx].reshape(nb, blk) for v in flat))
-    mkw = tuple(sorted(metric_kw.items()))
-    key = (cmd, grid, T_s, method, nonlinear, mkw)
+    arrs = Params(*(v[idx].reshape(nb, blk) for v in flat))
     if key not in _COMPILED:
+        cmd, grid, T_s, method, nonlinear, mkw = key
         prep, run = _metrics_fns(cmd, grid, T_s, method, nonlinear, dict(mkw))
         _COMPILED[key] = (jax.jit(jax.vmap(prep)), jax.jit(jax.vmap(run)))
     prep, run = _COMPILED[key]
@@ -376,4 +432,4 @@ def time_metrics(
                     if k not in out:
                         out[k] = np.empty((nb, blk), v.dtype)
                     out[k][j] = v
-    return {k: v.reshape(-1)[:n].reshape(shape) for k, v in out.items()}
+    return {k: v.reshape(-1)[:n] for k, v in out.items()}

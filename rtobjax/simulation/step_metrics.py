@@ -22,6 +22,7 @@ DC gain of ``tau_ext_hat / tau_cmd`` is exactly 1 whenever ``K_env > 0``):
 ``iae``                ``int_0^t_end |tau_cmd - y| dt`` (trapezoidal rule)     N m s
 ``peak_current``       ``max |i|``                                              A
 ``diverged``           see below                                               bool
+``step_unstable``      the integrator's step is outside its stability region   bool
 =====================  =====================================================  =====
 
 (``sgn = sign(yf)``, ``y = tau_ext_hat``.) ``step_info`` raises where the 10 %
@@ -34,6 +35,30 @@ command), or it grows: the largest ``|tau_cmd - y|`` over the last quarter of
 the horizon exceeds ``growth_ratio`` times that over the third quarter and
 2 % of ``scale``. A diverged point has every float metric NaN; points are
 independent lanes of a vmap, so it poisons nothing else in its batch.
+
+``step_unstable`` comes from the simulator, not from the samples: the
+nonlinear RK4 loop (:mod:`rtobjax.simulation.nonlinear`) sets it where its
+step is outside RK4's stability region, so that the samples are numerical
+garbage. Such a point has every float metric NaN and ``diverged`` False (the
+blow-up is not the loop's). The exact discretisations (linear, digital) have
+no step to fail: :func:`finalize` without the flag returns no such key, and
+:func:`rtobjax.time_metrics` and the ``time`` group report False there.
+
+Derivatives. Every function here is pure jnp, so ``jax.grad`` and
+``jax.jacfwd`` of a metric with respect to the loop's parameters go
+through the simulation that produced the samples. ``overshoot``,
+``undershoot``, ``peak_force`` and ``peak_current`` (maxima of samples),
+``iae`` (a sum of ``|e|``) and ``steady_state_error`` are differentiable
+wherever the maximising sample is unique and no sample has ``e = 0``
+exactly, i.e. almost everywhere; their derivative is that of the sampled
+definition. ``rise_time``, ``settling_time`` and ``peak_time`` are sample
+times (python-control's ``step_info`` semantics, kept for comparability):
+piecewise constant in the parameters, with jumps of one sample spacing, so
+their derivative is 0 almost everywhere and ``jax.grad`` returns exactly 0
+(:data:`PIECEWISE_CONSTANT`). Interpolating the crossing would give a
+non-zero derivative but change the metric's value and its agreement with
+``step_info``; a design optimisation should use ``iae`` or ``overshoot``
+instead.
 """
 
 from __future__ import annotations
@@ -43,7 +68,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["METRICS", "MetricOptions", "StepAcc", "init", "update", "finalize", "step_info"]
+__all__ = ["METRICS", "PIECEWISE_CONSTANT", "MetricOptions", "StepAcc", "init", "update", "finalize", "step_info"]
 
 #: output name -> kind (for the ``time`` metric group)
 METRICS: dict[str, str] = {
@@ -57,7 +82,12 @@ METRICS: dict[str, str] = {
     "iae": "float",
     "peak_current": "float",
     "diverged": "bool",
+    "step_unstable": "bool",
 }
+
+#: float metrics that are sample times: piecewise constant in the parameters,
+#: derivative 0 almost everywhere (module docstring)
+PIECEWISE_CONSTANT = ("rise_time", "settling_time", "peak_time")
 
 
 class MetricOptions(NamedTuple):
@@ -150,9 +180,11 @@ def update(acc: StepAcc, k, t, y, r, i, o: MetricOptions) -> StepAcc:
     )
 
 
-def finalize(acc: StepAcc, o: MetricOptions, dt) -> dict:
+def finalize(acc: StepAcc, o: MetricOptions, dt, step_unstable=None) -> dict:
     """Metrics dict of one point; ``dt`` [s] is the (uniform) sample spacing,
-    sample ``k`` being at ``k dt``."""
+    sample ``k`` being at ``k dt``. ``step_unstable`` (bool scalar, from a
+    simulator with a step; module docstring): where true, every float metric
+    is NaN and ``diverged`` False; given, it is returned as a metric too."""
     yf = o.yfinal
     ayf = abs(yf)
     dy = jnp.abs(acc.y_max) - ayf
@@ -163,6 +195,11 @@ def finalize(acc: StepAcc, o: MetricOptions, dt) -> dict:
     growth = (acc.w4 > o.growth_ratio * acc.w3) & (acc.w4 > o.settle * o.scale)
     blown = ~jnp.isfinite(acc.peak) | (acc.peak > o.diverge_limit * o.scale) | ~jnp.isfinite(iae)
     diverged = blown | growth
+    nan_out = diverged
+    if step_unstable is not None:
+        step_unstable = jnp.asarray(step_unstable, bool)
+        nan_out = diverged | step_unstable
+        diverged = diverged & ~step_unstable
     rise = acc.t_hi - acc.t_lo
     out = {
         "overshoot": overshoot,
@@ -178,10 +215,12 @@ def finalize(acc: StepAcc, o: MetricOptions, dt) -> dict:
     nan_yf = yf != yf
     step_only = ("overshoot", "undershoot", "rise_time", "settling_time")
     out = {
-        k: jnp.where(diverged | (nan_yf and k in step_only), jnp.nan, jnp.asarray(v, jnp.float64))
+        k: jnp.where(nan_out | (nan_yf and k in step_only), jnp.nan, jnp.asarray(v, jnp.float64))
         for k, v in out.items()
     }
     out["diverged"] = diverged
+    if step_unstable is not None:
+        out["step_unstable"] = step_unstable
     return out
 
 
