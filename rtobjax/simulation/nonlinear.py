@@ -276,7 +276,7 @@ def regime_eigenvalues(p: Params, nl: Nonlinear):
     :func:`~rtobjax.numerics.polyroots.roots`); held at its limit, ``-g_d``,
     ``-g_r`` and the plant's two roots (closed form). Not differentiated:
     the step size is a discrete choice."""
-    p = jax.tree_util.tree_map(lambda v: jax.lax.stop_gradient(jnp.asarray(v, jnp.float64)), p)
+    p = jax.tree_util.tree_map(lambda v: jax.lax.stop_gradient(jnp.asarray(v, jnp.result_type(float))), p)
     loads = _regimes(p, nl)
     polys = []
     for K, B in loads:
