@@ -77,8 +77,10 @@ def test_diverged_is_nan_without_poisoning():
     p = r.Params.preset("hard", J=0.0072, K_p=np.array([400.0, 1e5, 100.0]), g_r=np.array([300.0, 3e4, 300.0]))
     m = time_metrics(p, t_end=1.0, n_steps=500)
     assert list(m["diverged"]) == [True, True, False]
+    # the linear loop's solution is exact: no integrator step to flag
+    assert not np.any(m["step_unstable"])
     for k, v in m.items():
-        if k != "diverged":
+        if k not in ("diverged", "step_unstable"):
             assert np.all(np.isnan(v[:2])) and np.isfinite(v[2]), k
 
 
