@@ -13,6 +13,7 @@ from rtobjax.simulation.nonlinear import (
     Nonlinear,
     convergence_error,
     regime_eigenvalues,
+    step_plan,
     step_unstable,
     substeps_needed,
 )
@@ -109,6 +110,10 @@ def test_stiff_stable_loop_is_not_reported_diverged():
     assert not exact["diverged"] and not exact["step_unstable"]
     # default options: the step is refined for this point (16 substeps), the answer is right
     assert substeps_needed(STIFF, Grid(T_END, N), Nonlinear()) == 16
+    steps, bad = step_plan(r.Params(*(np.array([a, b], float) for a, b in zip(P, STIFF))), Grid(T_END, N), Nonlinear())
+    assert list(steps) == [4, 16] and not bad.any()
+    steps, bad = step_plan(STIFF, Grid(T_END, N), Nonlinear(max_substeps=4))
+    assert steps == 4 and bad and bool(step_unstable(STIFF, Nonlinear(), T_END / N / 4))
     m = time_metrics(STIFF, t_end=T_END, n_steps=N, nonlinear=Nonlinear(i_max=LOOSE))
     assert not m["diverged"] and not m["step_unstable"]
     for k in ("overshoot", "peak_force", "steady_state_error", "iae", "peak_current"):

@@ -53,16 +53,17 @@ its limit), and
   are not a step-size failure.) The regimes' eigenvalues are the standard
   linearised stiffness test; between the extreme Coulomb slopes the
   eigenvalues move continuously and are not checked separately.
-- :func:`substeps_needed` is the step count per grid step that keeps
-  ``h max |lambda| <= STEP_TARGET`` (= 1: there ``R`` matches ``e^z`` to
-  2 % and the fastest mode decays as it should, not just stably), the
-  smallest ``substeps * 2^k``, capped at ``max(substeps, max_substeps)``
-  (default 64). :func:`rtobjax.time_metrics` and :func:`rtobjax.simulate`
-  (concrete parameters) run each point with that count, so a stiff but
-  stable loop (e.g. observer cut-offs of 3e4 rad/s on the default grid) gets a correct
+- :func:`step_plan` gives, per point, the step count per grid step that
+  keeps ``h max |lambda| <= STEP_TARGET`` (= 1: there ``R`` matches
+  ``e^z`` to 2 % and the fastest mode decays as it should, not just
+  stably), the smallest ``substeps * 2^k``, capped at ``max(substeps,
+  max_substeps)`` (default 64), and the flag at that step.
+  :func:`rtobjax.time_metrics` and :func:`rtobjax.simulate` (concrete
+  parameters) run each point with that count, so a stiff but stable loop
+  (e.g. observer cut-offs of 3e4 rad/s on the default grid) gets a correct
   answer at a bounded cost; only points that need more than the cap are
-  flagged. The per-point functions below (traced parameters, as in a sweep)
-  run the static ``nl.substeps`` and only flag: a static count keeps
+  flagged. The per-point functions below (traced parameters, as in a
+  sweep) run the static ``nl.substeps`` and only flag: a static count keeps
   ``jax.grad`` through the scan possible, and a per-point loop count would
   run every point of a vmapped batch at the batch's largest count anyway.
   ``max_substeps = substeps`` fixes the step everywhere.
@@ -92,6 +93,7 @@ __all__ = [
     "rk4_step",
     "regime_eigenvalues",
     "step_unstable",
+    "step_plan",
     "substeps_needed",
     "refined",
     "simulate_nonlinear_point",
@@ -100,7 +102,7 @@ __all__ = [
     "convergence_error",
 ]
 
-#: ``h max |lambda|`` that :func:`substeps_needed` keeps (module docstring)
+#: ``h max |lambda|`` that :func:`step_plan` keeps (module docstring)
 STEP_TARGET = 1.0
 
 #: substeps unrolled per trip of the inner loop when ``substeps`` is large
@@ -122,7 +124,7 @@ class Nonlinear:
     ``i_max`` [A] > 0, ``theta_c`` [rad] (any finite), ``B_env`` [N m s/rad]
     in ``[0, B]``, ``tau_c`` [N m] >= 0, ``omega_s`` [rad/s] > 0,
     ``substeps`` >= 1 (RK4 steps per grid step), ``max_substeps`` >= 1: the
-    most that :func:`substeps_needed` may raise them to (taken as at least
+    most that :func:`step_plan` may raise them to (taken as at least
     ``substeps``; equal to it: a fixed step). See the module docstring.
     """
 
@@ -168,7 +170,7 @@ class Nonlinear:
 
     @property
     def cap(self) -> int:
-        """The most RK4 steps per grid step :func:`substeps_needed` gives."""
+        """The most RK4 steps per grid step :func:`step_plan` gives."""
         return max(self.substeps, self.max_substeps)
 
 
@@ -311,29 +313,40 @@ def step_unstable(p: Params, nl: Nonlinear, h, eig=None):
     return jnp.any(bad & jnp.isfinite(re))
 
 
-def _fastest(p: Params, nl: Nonlinear):
+def _plan(p: Params, nl: Nonlinear, dt: float):
+    """``(substeps, unstable)`` of one point (:func:`step_plan`)."""
     re, im = regime_eigenvalues(p, nl)
-    mag = jnp.sqrt(re * re + im * im)
-    return jnp.max(jnp.where(jnp.isfinite(mag), mag, 0.0))
+    mag = jnp.where(jnp.isfinite(re) & jnp.isfinite(im), jnp.sqrt(re * re + im * im), 0.0)
+    need = dt * jnp.max(mag) / STEP_TARGET
+    k = jnp.ceil(jnp.log2(jnp.maximum(need / nl.substeps, 1.0)))
+    steps = jnp.minimum(nl.substeps * 2.0 ** jnp.minimum(k, 30.0), nl.cap)
+    return steps.astype(jnp.int32), step_unstable(p, nl, dt / steps, (re, im))
 
 
-@partial(jax.jit, static_argnames=("nl",))
-def _fastest_flat(flat: Params, nl: Nonlinear):
-    return jax.vmap(lambda q: _fastest(q, nl))(flat)
+@partial(jax.jit, static_argnames=("nl", "dt"))
+def _plan_flat(flat: Params, nl: Nonlinear, dt: float):
+    return jax.vmap(lambda q: _plan(q, nl, dt))(flat)
+
+
+def step_plan(params: Params, grid: Grid, nl: Nonlinear) -> tuple[np.ndarray, np.ndarray]:
+    """``(substeps, unstable)`` for each point of ``params`` (concrete values;
+    int and bool arrays of ``params.shape``), from one evaluation of
+    :func:`regime_eigenvalues`: ``substeps`` the smallest ``nl.substeps *
+    2^k`` with ``(grid.dt / substeps) max |lambda| <= STEP_TARGET``, capped
+    at ``nl.cap`` (``nl.substeps`` where ``nl.cap == nl.substeps``), and
+    ``unstable`` :func:`step_unstable` at that step (module docstring).
+    Powers of two keep the number of distinct compiled kernels small."""
+    flat, shape = broadcast_params(params)
+    if flat.J.shape[0] == 0:
+        return np.zeros(shape, np.int64), np.zeros(shape, bool)
+    steps, bad = _plan_flat(flat, nl, grid.dt)
+    return np.asarray(steps, np.int64).reshape(shape), np.asarray(bad).reshape(shape)
 
 
 def substeps_needed(params: Params, grid: Grid, nl: Nonlinear) -> np.ndarray:
-    """RK4 steps per grid step for each point of ``params`` (concrete values;
-    int array of ``params.shape``): the smallest ``nl.substeps * 2^k`` with
-    ``(grid.dt / steps) max |lambda| <= STEP_TARGET`` over every regime's
-    eigenvalues, capped at ``nl.cap`` (module docstring). Powers of two keep
-    the number of distinct compiled kernels small."""
-    flat, shape = broadcast_params(params)
-    lam = np.asarray(_fastest_flat(flat, nl)) if flat.J.shape[0] else np.zeros(0)
-    need = np.where(np.isfinite(lam), grid.dt * lam / STEP_TARGET, 0.0)
-    k = np.ceil(np.log2(np.maximum(need / nl.substeps, 1.0)))
-    steps = np.minimum(nl.substeps * 2.0 ** np.minimum(k, 30), nl.cap)
-    return steps.astype(np.int64).reshape(shape)
+    """The ``substeps`` of :func:`step_plan`: RK4 steps per grid step for
+    each point (int array of ``params.shape``)."""
+    return step_plan(params, grid, nl)[0]
 
 
 def refined(nl: Nonlinear, substeps: int) -> Nonlinear:
@@ -393,19 +406,22 @@ def simulate_nonlinear_flat(flat: Params, cmd: Command, grid: Grid, nl: Nonlinea
     return jax.vmap(lambda q: simulate_nonlinear_point(q, cmd, grid, nl))(flat)
 
 
-def nonlinear_metrics_point(p: Params, cmd: Command, grid: Grid, nl: Nonlinear, mopts=None) -> dict:
+def nonlinear_metrics_point(p: Params, cmd: Command, grid: Grid, nl: Nonlinear, mopts=None, unstable=None) -> dict:
     """Step metrics of one point of the nonlinear loop (no trajectory kept),
     run with the static ``nl.substeps``: the keys of
     :data:`rtobjax.simulation.step_metrics.METRICS`, ``step_unstable``
     included (where it is true every float metric is NaN and ``diverged``
-    False; module docstring)."""
+    False; module docstring). ``unstable``: :func:`step_unstable` at that
+    step if already known (:func:`step_plan`), else computed here."""
     o = mopts if mopts is not None else metric_options(cmd, grid.n_steps)
 
     def step_out(acc, k, t, out):
         return sm.update(acc, k, t, out["tau_ext_hat"], out["tau_cmd"], out["i"], o)
 
     acc = _scan(p, nl, cmd, grid, step_out, sm.init())
-    return sm.finalize(acc, o, grid.dt, step_unstable(p, nl, grid.dt / nl.substeps))
+    if unstable is None:
+        unstable = step_unstable(p, nl, grid.dt / nl.substeps)
+    return sm.finalize(acc, o, grid.dt, unstable)
 
 
 def convergence_error(params: Params, cmd: Command, grid: Grid, nl: Nonlinear):
@@ -413,7 +429,7 @@ def convergence_error(params: Params, cmd: Command, grid: Grid, nl: Nonlinear):
     difference [N m] between the run with ``nl.substeps`` and one with twice
     as many (Richardson-style; for a 4th-order method the error of the coarse
     run is ~16/15 of this). Both runs use those fixed counts (no
-    :func:`substeps_needed`). Shape: ``params.shape``."""
+    :func:`step_plan`). Shape: ``params.shape``."""
     flat, shape = broadcast_params(params)
     a = simulate_nonlinear_flat(flat, cmd, grid, nl)["tau_ext_hat"]
     b = simulate_nonlinear_flat(flat, cmd, grid, replace(nl, substeps=2 * nl.substeps))["tau_ext_hat"]

@@ -72,7 +72,7 @@ from rtobjax.simulation.digital import (
     digital_metrics_point,
     simulate_digital_flat,
 )
-from rtobjax.simulation.nonlinear import nonlinear_metrics_point, refined, simulate_nonlinear_flat, substeps_needed
+from rtobjax.simulation.nonlinear import nonlinear_metrics_point, refined, simulate_nonlinear_flat, step_plan
 
 __all__ = [
     "SHAPES",
@@ -252,8 +252,8 @@ def simulate(
       (``n_steps`` is then ignored: the grid is the sample grid).
     - ``nonlinear``: a :class:`rtobjax.nonlinear.Nonlinear` (current limit,
       unilateral contact, Coulomb friction; RK4 with substeps). The batch
-      runs with the largest :func:`rtobjax.simulation.nonlinear.substeps_needed`
-      of its points (at least ``nonlinear.substeps``, at most
+      runs with the largest :func:`rtobjax.simulation.nonlinear.step_plan`
+      count of its points (at least ``nonlinear.substeps``, at most
       ``nonlinear.cap``); points whose step is still outside RK4's stability
       region have ``step_unstable`` set.
     - ``decimate``: keep every ``decimate``-th sample.
@@ -275,7 +275,7 @@ def simulate(
     elif nonlinear is not None:
         substeps = nonlinear.substeps
         if nonlinear.cap > substeps and flat.J.shape[0]:
-            substeps = int(substeps_needed(flat, grid, nonlinear).max())
+            substeps = int(step_plan(flat, grid, nonlinear)[0].max())
         out = simulate_nonlinear_flat(flat, cmd, grid, refined(nonlinear, substeps))
     else:
         out = _simulate_linear(flat, cmd, grid)
@@ -312,8 +312,8 @@ def _metrics_fns(cmd, grid, T_s, method, nl, mkw):
             lambda q: digital_coefficients(q, grid, method),
             lambda q, c: exact(digital_metrics_point(q, cmd, grid, method, i_max, mo, c)),
         )
-    if nl is not None and nl.active:
-        return (lambda q: (), lambda q, c: nonlinear_metrics_point(q, cmd, grid, nl, mo))
+    if nl is not None and nl.active:  # the per-point constant: step_unstable, from step_plan
+        return (None, lambda q, c: nonlinear_metrics_point(q, cmd, grid, nl, mo, c))
     return (lambda q: linear_coefficients(q, grid), lambda q, c: exact(linear_metrics_point(q, cmd, grid, mo, c)))
 
 
@@ -363,11 +363,11 @@ def time_metrics(
     (a batched dot in a while loop), run from two threads at once, deadlocked
     XLA's CPU runtime (jax 0.10.2), so only the scans, which were measured
     safe, run concurrently. ``T_s`` (concrete, scalar) selects the digital
-    loop. With ``nonlinear``, each point runs with
-    :func:`rtobjax.simulation.nonlinear.substeps_needed` RK4 steps per grid
-    step (the points grouped by that count, one compiled kernel per count);
-    points still outside RK4's stability region at ``nonlinear.cap`` get
-    ``step_unstable`` (NaN float metrics, ``diverged`` False). Returns
+    loop. With ``nonlinear``, :func:`rtobjax.simulation.nonlinear.step_plan`
+    gives each point its RK4 steps per grid step (the points grouped by that
+    count, one compiled kernel per count) and its ``step_unstable`` at that
+    step: points still outside RK4's stability region at ``nonlinear.cap``
+    (NaN float metrics, ``diverged`` False). Returns
     ``{metric: array of params.shape}``, the keys of
     :data:`rtobjax.simulation.step_metrics.METRICS` (``step_unstable`` False
     for the exact models).
@@ -384,15 +384,16 @@ def time_metrics(
         return {k: np.zeros(shape, bool if kind == "bool" else np.float64) for k, kind in sm.METRICS.items()}
     mkw = tuple(sorted(metric_kw.items()))
     flat = Params(*(np.asarray(v) for v in flat))
-    if T_s is None and nonlinear is not None and nonlinear.active and nonlinear.cap > nonlinear.substeps:
-        need = substeps_needed(flat, grid, nonlinear)
+    if T_s is None and nonlinear is not None and nonlinear.active:
+        need, unstable = step_plan(flat, grid, nonlinear)
         parts = [(refined(nonlinear, int(s)), np.flatnonzero(need == s)) for s in np.unique(need)]
     else:
-        parts = [(nonlinear, None)]
+        parts, unstable = [(nonlinear, None)], None
     out: dict = {}
     for nl, idx in parts:
         sub = flat if idx is None else Params(*(v[idx] for v in flat))
-        res = _blocks(sub, (cmd, grid, T_s, method, nl, mkw), block, workers)
+        consts = None if unstable is None else unstable[idx]
+        res = _blocks(sub, (cmd, grid, T_s, method, nl, mkw), block, workers, consts)
         for k, v in res.items():
             if k not in out:
                 out[k] = np.empty(n, v.dtype)
@@ -400,10 +401,12 @@ def time_metrics(
     return {k: v.reshape(shape) for k, v in out.items()}
 
 
-def _blocks(flat: Params, key, block: int, workers: int) -> dict:
+def _blocks(flat: Params, key, block: int, workers: int, consts=None) -> dict:
     """The metrics of the points ``flat`` (fields ``(n,)``, numpy) for the
     static settings ``key = (cmd, grid, T_s, method, nonlinear, metric
-    items)``, in blocks and waves on ``workers`` threads (:func:`time_metrics`)."""
+    items)``, in blocks and waves on ``workers`` threads (:func:`time_metrics`).
+    ``consts``: the per-point constants ``(n,)`` where the model's ``prepare``
+    is ``None`` (they were computed beforehand)."""
     n = flat.J.shape[0]
     # block: a power of two (>= 64) so that few distinct shapes get compiled
     blk = min(block, max(64, 1 << (n - 1).bit_length()))
@@ -413,8 +416,9 @@ def _blocks(flat: Params, key, block: int, workers: int) -> dict:
     if key not in _COMPILED:
         cmd, grid, T_s, method, nonlinear, mkw = key
         prep, run = _metrics_fns(cmd, grid, T_s, method, nonlinear, dict(mkw))
-        _COMPILED[key] = (jax.jit(jax.vmap(prep)), jax.jit(jax.vmap(run)))
+        _COMPILED[key] = (None if prep is None else jax.jit(jax.vmap(prep)), jax.jit(jax.vmap(run)))
     prep, run = _COMPILED[key]
+    given = np.asarray(consts)[idx].reshape(nb, blk) if prep is None else None
     out: dict = {}
 
     def task(q, c):
@@ -426,7 +430,10 @@ def _blocks(flat: Params, key, block: int, workers: int) -> dict:
         for w0 in range(0, nb, wave):
             ids = range(w0, min(nb, w0 + wave))
             qs = [Params(*(a[j] for a in arrs)) for j in ids]
-            cs = [jax.tree_util.tree_map(np.asarray, prep(q)) for q in qs]
+            if prep is None:
+                cs = [given[j] for j in ids]
+            else:
+                cs = [jax.tree_util.tree_map(np.asarray, prep(q)) for q in qs]
             for j, res in zip(ids, pool.map(task, qs, cs), strict=True):
                 for k, v in res.items():
                     if k not in out:
