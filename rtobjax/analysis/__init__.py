@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from rtobjax.analysis import generic
 from rtobjax.loops import RIGID, Loop, get_loop
-from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, flat_params, vmap_points
+from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, flat_params, is_traced, vmap_points
 
 __all__ = ["analyze", "analyze_point", "routh_point", "poles", "zeros"]
 
@@ -71,30 +71,18 @@ def _by_blocks(point, flat):
     return jax.tree.map(lambda *vs: jnp.concatenate(vs), *parts) if len(parts) > 1 else parts[0]
 
 
-def _traced(params) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(params))
-
-
 def _evaluate(point, loop: Loop, params):
     """``point`` over every point of ``params`` -> (outputs over flat points,
     the broadcast shape). Concrete input is validated and run in compiled
     blocks; traced input (inside ``jit``, ``grad``, ``vmap``) is vmapped
-    directly, without validation: invalid points give NaN there."""
-    if _traced(params):
-        flat, shape = flat_params(params)
-        if all(x.ndim == 0 for x in flat):
-            flat = type(flat)(*(jnp.reshape(x, (1,)) for x in flat))
-        return vmap_points(point, flat), shape
-    flat, shape = _flat(loop, params)
-    return _by_blocks(point, flat), shape
-
-
-def _flat(loop: Loop, params):
-    loop.validate(params)
+    directly, without validation: invalid points give NaN there.
+    (:func:`~rtobjax.numerics.batch.flat_params` leaves at least one field
+    ``(N,)``, so ``vmap`` always has an axis.)"""
+    traced = is_traced(params)
+    if not traced:
+        loop.validate(params)
     flat, shape = flat_params(params)
-    if all(x.ndim == 0 for x in flat):
-        flat = type(flat)(*(x.reshape(1) for x in flat))
-    return flat, shape
+    return (vmap_points(point, flat) if traced else _by_blocks(point, flat)), shape
 
 
 def analyze(params, loop: Loop | str = RIGID, *, generic_path: bool = False) -> Mapping[str, jnp.ndarray]:

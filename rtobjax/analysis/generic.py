@@ -165,8 +165,8 @@ def analyze_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.ndar
     """The generic stability report of one point (scalar fields): ``stable``,
     ``spectral_abscissa`` [1/s], ``damping_ratio``, ``natural_frequency``
     [rad/s], ``marginal``, ``max_stable_K_p``, ``first_unstable_K_p``,
-    ``minimum_phase``, ``valid``. ``closed_form=False`` ignores the loop's closed-form polynomial (the
-    state-space path throughout). Invalid points give NaN and ``False``,
+    ``minimum_phase``, ``valid``. ``closed_form=False`` ignores the loop's
+    closed-form polynomial (the state-space path throughout). Invalid points give NaN and ``False``,
     never an exception."""
     valid = loop.valid(p)
     q = jax.tree.map(lambda v: jnp.where(valid, v, 1.0), p)  # keep the numerics finite

@@ -8,11 +8,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["BLOCK", "CPU_OPTIONS", "flat_params", "vmap_points", "blocked"]
+__all__ = ["BLOCK", "CPU_OPTIONS", "flat_params", "is_traced", "vmap_points", "blocked"]
 
 #: XLA options of jitted batch kernels on CPU: 512-bit vectors where the CPU
 #: has them (LLVM ignores the preference elsewhere); XLA's default is 256.
 CPU_OPTIONS = {"xla_cpu_prefer_vector_width": 512}
+
+
+def is_traced(params) -> bool:
+    """Whether any leaf of ``params`` is a JAX tracer (inside a caller's
+    ``jit``, ``grad`` or ``vmap``): the batch entry points then skip
+    host-side validation and blocking and trace straight through."""
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(params))
 
 
 def flat_params(params):

@@ -69,8 +69,6 @@ def _fused_leaves(leaves):
 
 @_fused_leaves.defjvp
 def _fused_jvp(primals, tangents):
+    # custom_jvp instantiates zero tangents (float0 for int and bool leaves)
     (leaves,), (dots,) = primals, tangents
-    out = _fused_leaves(leaves)
-    # instantiate symbolic zeros (ad_util.Zero) so the tangent tree matches
-    dots = tuple(jnp.zeros_like(x) if type(d).__name__ == "Zero" else d for x, d in zip(leaves, dots, strict=True))
-    return out, dots
+    return _fused_leaves(leaves), dots

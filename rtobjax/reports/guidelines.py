@@ -40,8 +40,8 @@ negative spectral abscissa among the stable, non-marginal points meeting the
 requirement ``first_unstable_K_p >= kp_factor * K_p`` (default 2: K_p may
 double from the design's value, a 6 dB gain margin, before the first loss of
 stability; atlases written before ``first_unstable_K_p`` existed use
-``max_stable_K_p``, exact only where the stable K_p set is an interval) and, when the atlas has a bandwidth metric and
-``min_bandwidth`` is given, ``bandwidth >= min_bandwidth``, and, when
+``max_stable_K_p``, exact only where the stable K_p set is an interval)
+and, when the atlas has a bandwidth metric and ``min_bandwidth`` is given, ``bandwidth >= min_bandwidth``, and, when
 ``max_cutoff`` is given (a sample-rate limit), ``g_d, g_r <= max_cutoff``.
 ``stable_ratio_range`` / ``unstable_ratio_range``: the rho spanned by the
 stable / unstable points (a ratio rule such as "stable iff rho < 1/4" shows

@@ -53,7 +53,7 @@ import jax.numpy as jnp
 
 from rtobjax.loops.rigid.model import CharPoly, char_poly, char_poly_kp, char_poly_scaled, mismatch
 from rtobjax.loops.rigid.params import FIELDS, NONNEGATIVE_FIELDS, POSITIVE_FIELDS, Params, validate
-from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, blocked, flat_params, vmap_points
+from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, blocked, flat_params, is_traced, vmap_points
 from rtobjax.numerics.fusion import fused
 from rtobjax.numerics.roots import cubic_real_roots, pow2_below_inverse, quadratic_roots, quartic_factors, quartic_roots
 
@@ -284,10 +284,11 @@ def gain_limits(p: Params):
         inv = jnp.where(mid > 1.0, pow2_below_inverse(mid), 1.0)  # mid * inv in [1, 2)
         t = mid * inv
         st = routh(CharPoly(*(pk * inv + t * qk for pk, qk in zip(P, Q, strict=True))))[2]
-        st = st & jnp.isfinite(mid) & (hi_s > lo_s)
+        nonempty = hi_s > lo_s
+        st = st & jnp.isfinite(mid) & nonempty
         # intervals come in increasing order: a later stable one overrides
         last = jnp.where(st, hi_k, last)
-        bad = ~st & (hi_k > lo_k)
+        bad = ~st & nonempty
         first = jnp.where(run & bad, lo_k, first)
         run = run & ~bad
     return jnp.where(last < 0, 0.0, last), first
@@ -372,14 +373,10 @@ def _analyze_jit(backend: str):
     return jax.jit(_analyze_fn(backend), compiler_options=CPU_OPTIONS if backend == "cpu" else None)
 
 
-def _traced(p: Params) -> bool:
-    return any(isinstance(x, jax.core.Tracer) for x in p)
-
-
 def _analyze_flat(p: Params):
     # inside a caller's jit, compiler_options are not allowed (nor needed)
     backend = jax.default_backend()
-    return _analyze_fn(backend)(p) if _traced(p) else _analyze_jit(backend)(p)
+    return _analyze_fn(backend)(p) if is_traced(p) else _analyze_jit(backend)(p)
 
 
 @jax.jit
