@@ -15,8 +15,9 @@ K_env range:
 - ``first_unstable_K_p`` of the closed form against the generic path on 1e5
   points, and both against the exact boundary (bisection on 40-digit roots)
   where they differ;
-- hold matrices of ``expm_hold`` against ``scipy.linalg.expm`` of the
-  augmented matrix, and false ``diverged`` of the linear step response at
+- hold matrices of ``expm_hold`` on :func:`rtobjax.state_space`'s loop
+  against ``scipy.linalg.expm`` of the augmented matrix (and mpmath at the
+  worst points), and false ``diverged`` of the linear step response at
   stable points (numpy eigenvalues decide stability).
 """
 
@@ -150,8 +151,7 @@ def test_hold_matrices_vs_scipy():
     rng = np.random.default_rng(51)
     n = 20_000
     p = _points(n, 52, "wide")
-    cl = _closed_loops(p)
-    A, b = np.asarray(cl.A), np.asarray(cl.b)
+    A, b = (np.asarray(x) for x in _state_spaces(p))
     h = 10.0 ** rng.uniform(-6, -2, n)
     E, W = (np.asarray(x) for x in _vmap_hold(expm_hold)(jnp.asarray(A), jnp.asarray(b), jnp.asarray(h)))
     nn = A.shape[1]
@@ -164,16 +164,16 @@ def test_hold_matrices_vs_scipy():
     err_E = np.abs(E - Er).max(axis=(1, 2)) / np.abs(Er).max(axis=(1, 2))
     err_W = np.abs(W - Wr).max(axis=(1, 2)) / np.maximum(np.abs(Wr).max(axis=(1, 2)), 1e-300)
     norm = np.abs(M[:, :nn, :nn]).sum(axis=1).max(axis=1)
-    # the issue's range, ||A h||_1 up to 1e11, at stable points (an unstable
-    # loop's expm overflows or is as ill conditioned as its growth e^(|lambda| h))
+    # stable points (an unstable loop's expm overflows or is as ill
+    # conditioned as its growth e^(|lambda| h)); the issue's range is
+    # ||A h||_1 up to 1e11, and the estimates' realisation stays below it
     stable = np.linalg.eigvals(A).real.max(axis=1) < 0
-    ok = (norm <= 1e11) & stable
-    nan_out = int(np.isnan(err_E[norm > 1e11]).sum())
+    ok = stable & (norm <= 1e11)
     print(
-        f"ACCURACY hold matrices, {int(ok.sum())} stable wide points with ||A h||_1 {norm[ok].min():.1e}..1e11: "
-        f"max relative error E {np.nanmax(err_E[ok]):.1e}, W {np.nanmax(err_W[ok]):.1e} (max-norm, vs "
-        f"scipy.linalg.expm), NaN at {int(np.isnan(err_E[ok]).sum())}; beyond 1e11 ({int((norm > 1e11).sum())} points, "
-        f"up to {norm.max():.1e}): NaN (flagged) at {nan_out}"
+        f"ACCURACY hold matrices (state_space), {int(ok.sum())} stable wide points with ||A h||_1 "
+        f"{norm[ok].min():.1e}..{norm[ok].max():.1e}: max relative error E {np.nanmax(err_E[ok]):.1e}, "
+        f"W {np.nanmax(err_W[ok]):.1e} (max-norm, vs scipy.linalg.expm), NaN at {int(np.isnan(err_E[ok]).sum())}; "
+        f"{int((stable & (norm > 1e11)).sum())} stable points beyond 1e11"
     )
     bins = [(0, 1e3), (1e3, 1e7), (1e7, 1e11)]
     by_bin = []
@@ -181,12 +181,33 @@ def test_hold_matrices_vs_scipy():
         m = ok & (norm > lo) & (norm <= hi)
         by_bin.append(f"{lo:.0e}..{hi:.0e}: {int(m.sum())} points, max {np.max(err_E[m], initial=0):.1e}")
     print("ACCURACY hold matrices by ||A h||_1: " + "; ".join(by_bin))
-    # scipy's expm is itself only as accurate as the problem's condition
-    # (~1e10 for the rigid loop's realisation at large g_r): beyond ||A h|| ~
-    # 1e3 the difference bounds both errors, not ours (noted in issue 15)
     assert not np.isnan(err_E[ok]).any()
     m = ok & (norm <= 1e3)
     assert err_E[m].max() <= 1e-12 and err_W[m].max() <= 1e-12
+    # Beyond, no float64 method reaches 1e-12: the exponential's relative
+    # condition number is at least ~||A h|| (a perturbation u ||A h|| of the
+    # input moves the slow modes' e^(lambda h) by as much), so the worst
+    # points are judged against 60-digit mpmath of the same float matrix,
+    # within a small multiple of cond * u
+    worst = np.argsort(np.where(ok, np.maximum(err_E, err_W), -1.0))[-4:]
+    for k in worst:
+        with mpmath.workdps(60):
+            Xm = np.array(mpmath.expm(mpmath.matrix(M[k].tolist())).tolist(), dtype=float)
+        Em, Wm = Xm[:nn, :nn], Xm[:nn, nn:]
+        ours = max(np.abs(E[k] - Em).max() / np.abs(Em).max(), np.abs(W[k] - Wm).max() / np.abs(Wm).max())
+        theirs = max(np.abs(Er[k] - Em).max() / np.abs(Em).max(), np.abs(Wr[k] - Wm).max() / np.abs(Wm).max())
+        cond = scipy.linalg.expm_cond(M[k])
+        print(
+            f"ACCURACY hold matrices vs mpmath at ||A h||_1 {norm[k]:.1e} (expm_cond {cond:.1e}): "
+            f"ours {ours:.1e}, scipy {theirs:.1e}"
+        )
+        assert ours <= 1e-12 + 10.0 * cond * EPS / 2
+
+
+def _state_spaces(p):
+    import jax
+
+    return jax.vmap(lambda q: r.state_space(q)[:2])(p)
 
 
 def _closed_loops(p):
@@ -218,3 +239,47 @@ def test_false_diverged_linear():
         f"flagged diverged ({int((false_div & settled).sum())} of them settled within the window)"
     )
     assert int((false_div & settled).sum()) == 0
+
+
+def test_trajectories_vs_lsim_wide():
+    # the README's "matches scipy.signal.lsim to 1e-8" over the wide ranges;
+    # where the two differ by more, a 50-digit run of the same recursion
+    # (mpmath expm of the augmented matrix, exact arithmetic steps) decides
+    import scipy.signal as ss
+
+    n = 400
+    p = _points(n, 77, "wide")
+    a = r.analyze(p)
+    stable = np.asarray(a["stable"]) & ~np.asarray(a["marginal"])
+    tr = r.simulate(p)
+    t, ys = np.asarray(tr.t), np.asarray(tr.tau_ext_hat)
+    u = np.broadcast_to(np.asarray(tr.tau_cmd), ys.shape)
+    wrong, far = 0, []
+    for k in np.flatnonzero(stable):
+        q = r.Params(*(np.asarray(v)[k] if np.ndim(v) else v for v in p))
+        A, b, c, _ = (np.asarray(v) for v in r.state_space(q))
+        _, y, _ = ss.lsim(ss.StateSpace(A, b[:, None], c[None, :], np.zeros((1, 1))), u[k], t)
+        scale = np.max(np.abs(y))
+        if np.max(np.abs(ys[k] - y)) <= 1e-8 * scale:
+            continue
+        h = t[1] - t[0]
+        M = np.zeros((6, 6))
+        M[:4, :4], M[:4, 4], M[4, 5] = A * h, b * h, 1.0
+        with mpmath.workdps(50):
+            X = mpmath.expm(mpmath.matrix(M.tolist()))
+            Ad, g1 = X[:4, :4], X[:4, 5]
+            g0 = X[:4, 4] - g1
+            x, ref = mpmath.matrix(4, 1), [0.0]
+            for j in range(len(t) - 1):
+                x = Ad * x + g0 * float(u[k, j]) + g1 * float(u[k, j + 1])
+                ref.append(float(x[3, 0]))
+        ref = np.array(ref)
+        ours = np.max(np.abs(ys[k] - ref)) / scale
+        theirs = np.max(np.abs(y - ref)) / scale
+        far.append(f"{ours:.1e} (lsim {theirs:.1e})")
+        wrong += ours > 1e-9
+    print(
+        f"ACCURACY trajectories vs scipy.signal.lsim, {int(stable.sum())} stable wide points: "
+        f"{len(far)} differ by > 1e-8 relative; against 50-digit runs there, ours " + ", ".join(far)
+    )
+    assert wrong == 0

@@ -85,6 +85,29 @@ def test_digital_and_nonlinear(tmp_path):
     )
 
 
+def test_step_unstable_is_reported_and_recorded(tmp_path, capsys):
+    # observers at 3e4 rad/s: the 0.5 ms grid needs 16 RK4 substeps
+    # (h |lambda| <= 1, tests/test_nonlinear.py); capped at 4 the step is
+    # outside RK4's stability region, which the command says and the file records
+    args = ["simulate", "--preset", "medium", "--set", "K_p=400", "--set", "g_d=3e4,100", "--set", "g_r=3e4,100"]
+    args += ["--i-max", "10", "--t-end", "0.05", "--n-steps", "100", "--quiet"]
+    nl = tmp_path / "nl.nc"
+    for cap_, want in (("4", [1, 0]), ("64", [0, 0])):
+        main([*args, "--max-substeps", cap_, "-o", str(nl)])
+        err = capsys.readouterr().err
+        with h5py.File(nl) as f:
+            assert list(f["step_unstable"][:]) == want
+            substeps = int(f.attrs["rk4_substeps"])
+            tau = f["tau_ext_hat"][:]
+        warned = [ln for ln in err.splitlines() if ln.startswith("warning:")]
+        if any(want):
+            assert substeps == 4 and len(warned) == 1
+            assert "1 of 2 point(s)" in warned[0] and "step_unstable" in warned[0]
+        else:
+            # the batch runs with the count its stiffest point needs
+            assert substeps > 4 and warned == [] and np.all(np.isfinite(tau))
+
+
 @pytest.mark.parametrize(
     "extra, option",
     [
@@ -105,6 +128,7 @@ def test_digital_and_nonlinear(tmp_path):
         (["--tau-c", "-1"], "--tau-c"),
         (["--theta-c", "0.01", "--B-env", "-1"], "--B-env"),
         (["--decimate", "0"], "--decimate"),
+        (["--i-max", "5", "--max-substeps", "0"], "--max-substeps"),
         (["--plot", "x.jpg"], "--plot"),
         (["-o", "x.txt"], "--output"),
     ],

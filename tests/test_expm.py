@@ -292,23 +292,33 @@ def test_beyond_the_squaring_range_gives_nan():
 STIFF_POINT = {"J": 0.227, "g_r": 2.18e5, "K_p": 2.8e4}
 
 
-def _tau_hat_realisation(p):
-    """The same float64 system in the states ``(theta, omega, x_d, tau_ext_hat
-    = x_r - J_n g_r omega)``, transformed exactly (mpmath, 50 digits) and then
-    rounded: there the loop's matrix is well conditioned (expm's condition
-    number ~1e2), while ``(theta, omega, x_d, x_r)`` has entries ~1e13 that
-    cancel to eigenvalues ~1e5 (condition number ~1e10, and ``scipy.signal.lsim``
-    on it is itself off by ~1e-3)."""
+def _filter_realisation(p):
+    """The loop in the paper's filter states ``(theta, omega, x_d, x_r)``, from
+    the float64 estimates' realisation by the exact inverse similarity
+    (mpmath, 50 digits, then rounded): the ill-conditioned form
+    ``state_space`` returned before issue 15 (entries ~1e13 at the stiff
+    point that cancel to eigenvalues ~1e5)."""
     A, b, c, _ = (np.asarray(v) for v in r.state_space(p))
     with mpmath.workdps(50):
-        T = mpmath.eye(4)
-        T[3, 1] = -mpmath.mpf(float(p.J_n)) * mpmath.mpf(float(p.g_r))
-        Ti = T**-1
+        Ti = mpmath.eye(4)  # x = Ti z
+        Ti[2, 1] = mpmath.mpf(float(p.J_n)) * mpmath.mpf(float(p.g_d))
+        Ti[3, 1] = mpmath.mpf(float(p.J_n)) * mpmath.mpf(float(p.g_r))
+        T = Ti**-1
         rnd = lambda X: np.array(X.tolist(), dtype=float)  # noqa: E731
-        A2 = rnd(T * mpmath.matrix(A.tolist()) * Ti)
-        b2 = rnd(T * mpmath.matrix(b.tolist())).ravel()
-        c2 = rnd(mpmath.matrix(c.tolist()).T * Ti).ravel()
-    return A2, b2, c2
+        A2 = rnd(Ti * mpmath.matrix(A.tolist()) * T)
+    return A2
+
+
+def test_estimate_realisation_is_well_conditioned_at_the_stiff_point():
+    # the reason for the estimates' states: the same loop in the filter
+    # states has an exponential ~1e12 times worse conditioned there (measured
+    # 2.6e4 against 5.1e16)
+    # (scipy's expm_cond: the relative Frobenius-norm condition number, from
+    # the Kronecker form of the Frechet derivative; Higham 2008, eq. 3.17)
+    p = r.RIGID.params(**STIFF_POINT)
+    h = 1.0 / 2000  # the default grid
+    assert sl.expm_cond(np.asarray(r.state_space(p)[0]) * h) < 1e5
+    assert sl.expm_cond(_filter_realisation(p) * h) > 1e12
 
 
 def test_stiff_loop_point_is_stable_in_the_simulation():
@@ -318,31 +328,14 @@ def test_stiff_loop_point_is_stable_in_the_simulation():
     assert not bool(m["diverged"])
     tr = simulate(p)
     assert np.all(np.isfinite(np.asarray(tr.tau_ext_hat)))
-    # in the well-conditioned realisation the discretisation is exact to ~1e-13
-    A2, b2, c2 = _tau_hat_realisation(p)
-    t = np.asarray(tr.t)
-    u = np.asarray(tr.tau_cmd)
-    _, y, _ = ss.lsim(ss.StateSpace(A2, b2[:, None], c2[None, :], np.zeros((1, 1))), u, t)
-    Ad, g0, g1 = (np.asarray(v) for v in jax.jit(discretize_foh)(A2, b2, float(t[1])))
-    x, ys = np.zeros(4), [0.0]
-    for k in range(len(t) - 1):
-        x = Ad @ x + g0 * u[k] + g1 * u[k + 1]
-        ys.append(c2 @ x)
-    assert np.max(np.abs(np.array(ys) - y)) <= RTOL_TRAJ * np.max(np.abs(y))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 15: state_space's (theta, omega, x_d, x_r) realisation is ill conditioned at large g_r "
-    "(expm condition ~1e10; even exact hold matrices leave the float64 recursion ~1e-6 off); "
-    "needs tau_ext_hat (or x_r - J_n g_r omega) as a state, formed symbolically",
-)
 def test_stiff_loop_point_matches_lsim_to_rtol_traj():
-    # README: "matches scipy.signal.lsim to 1e-8", at the stiff point; the
-    # reference is lsim of the same system in the well-conditioned states
+    # README: "matches scipy.signal.lsim to 1e-8", at the stiff point (it
+    # failed on 2a3d475's filter-state realisation, by ~1e-3)
     p = r.RIGID.params(**STIFF_POINT)
     tr = simulate(p)
-    A2, b2, c2 = _tau_hat_realisation(p)
+    A, b, c, _ = (np.asarray(v) for v in r.state_space(p))
     t, u = np.asarray(tr.t), np.asarray(tr.tau_cmd)
-    _, y, _ = ss.lsim(ss.StateSpace(A2, b2[:, None], c2[None, :], np.zeros((1, 1))), u, t)
+    _, y, _ = ss.lsim(ss.StateSpace(A, b[:, None], c[None, :], np.zeros((1, 1))), u, t)
     assert np.max(np.abs(np.asarray(tr.tau_ext_hat) - y)) <= RTOL_TRAJ * np.max(np.abs(y))

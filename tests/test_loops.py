@@ -59,17 +59,29 @@ def _root_distance(P1, P2):
 
 
 def test_rigid_interconnection_is_the_papers_state_space():
-    # closed_loop (plant + controller, interconnected) against model.state_space
-    # (written out by hand and re-derived with sympy in test_model.py)
+    # closed_loop (plant + controller, interconnected, in the filter states
+    # x_d, x_r) against model.state_space (in the estimates' states, written
+    # out by hand and re-derived with sympy in test_model.py), moved back by
+    # x = Ti z (x_d = tau_dis_hat + J_n g_d omega, x_r = tau_ext_hat + J_n g_r
+    # omega): that direction adds no cancellation, so the match is to rounding
     p = _rigid_points(200, seed=3)
-    A1 = jax.vmap(lambda q: closed_loop(RIGID, q).A)(p)
-    A2 = jax.vmap(lambda q: r.state_space(q)[0])(p)
-    scale = np.max(np.abs(A2), axis=(1, 2), keepdims=True)
-    assert np.max(np.abs(np.asarray(A1) - np.asarray(A2)) / scale) < 1e-13
+    A1, b1 = jax.vmap(lambda q: closed_loop(RIGID, q)[:2])(p)
+    A2, b2, c2, _ = (np.asarray(v) for v in jax.vmap(r.state_space)(p))
+    n = len(p.J)
+    Ti = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
+    Ti[:, 2, 1] = np.asarray(p.J_n * p.g_d)
+    Ti[:, 3, 1] = np.asarray(p.J_n * p.g_r)
+    T = Ti.copy()  # the inverse: the two entries negated (exactly)
+    T[:, 2:, 1] *= -1.0
+    A_back = Ti @ A2 @ T
+    scale = np.max(np.abs(A1), axis=(1, 2), keepdims=True)
+    assert np.max(np.abs(np.asarray(A1) - A_back) / scale) < 1e-13
+    b_back = np.einsum("nij,nj->ni", Ti, b2)
+    np.testing.assert_allclose(np.asarray(b1).reshape(n, 4), b_back, rtol=1e-13, atol=0)
     A, b, C, d = jax.vmap(lambda q: r.loops.state_space(RIGID, q))(p)
-    _, b2, c2, _ = jax.vmap(r.state_space)(p)
-    np.testing.assert_allclose(np.asarray(b), np.asarray(b2), rtol=1e-13, atol=0)
-    np.testing.assert_allclose(np.asarray(C[:, 0]), np.asarray(c2), rtol=1e-13, atol=1e-300)
+    # tau_ext_hat: the last state of state_space, x_r - J_n g_r omega in the filter states
+    np.testing.assert_array_equal(c2, np.broadcast_to([0.0, 0.0, 0.0, 1.0], c2.shape))
+    np.testing.assert_allclose(np.asarray(C[:, 0]), np.einsum("nj,nji->ni", c2, T), rtol=1e-13, atol=1e-300)
     # tau_env = K_env theta + B omega
     np.testing.assert_allclose(np.asarray(C[:, 1, 0]), np.asarray(p.K_env), rtol=0)
     np.testing.assert_allclose(np.asarray(C[:, 1, 1]), np.asarray(p.B), rtol=0)

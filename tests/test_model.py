@@ -213,9 +213,33 @@ def test_paper_case_numeric_coefficients_and_f1():
     assert np.max(np.abs(f1 - ref_f1) / scale) < RTOL_COEF
 
 
+@functools.lru_cache
+def _sym_estimate_realisation():
+    """``_sym_state_matrix`` moved to the states ``(theta, omega, tau_dis_hat,
+    tau_ext_hat)`` by the exact similarity ``z = T x`` (``tau_dis_hat = x_d -
+    J_n g_d omega``, ``tau_ext_hat = x_r - J_n g_r omega``): the realisation
+    ``state_space`` returns."""
+    A, b, c = _sym_state_matrix()
+    T = sp.eye(4)
+    T[2, 1] = -J_n * g_d
+    T[3, 1] = -J_n * g_r
+    Ti = T.inv()
+    return (T * A * Ti).applyfunc(sp.simplify), (T * b).applyfunc(sp.simplify), (c * Ti).applyfunc(sp.simplify)
+
+
+def test_estimate_realisation_keeps_the_transfer_function():
+    # the similarity leaves c (sI - A)^-1 b unchanged, and tau_ext_hat is the last state
+    A, b, c = _sym_state_matrix()
+    A2, b2, c2 = _sym_estimate_realisation()
+    assert list(c2) == [0, 0, 0, 1]
+    g = (c * (S * sp.eye(4) - A).inv() * b)[0]
+    g2 = (c2 * (S * sp.eye(4) - A2).inv() * b2)[0]
+    assert sp.simplify(g - g2) == 0
+
+
 @pytest.mark.parametrize("mismatch", [False, True])
 def test_state_space_matches_sympy(mismatch):
-    A, b, c = _sym_state_matrix()
+    A, b, c = _sym_estimate_realisation()
     p = _points(n=20, seed=4, mismatch=mismatch)
     # 50-digit reference: sympy's expanded entries cancel in float64
     ref = _eval_all(list(A) + list(b) + list(c), p)

@@ -153,6 +153,7 @@ _OPTS = {
     "B_env": "--B-env",
     "tau_c": "--tau-c",
     "substeps": "--substeps",
+    "max_substeps": "--max-substeps",
     "decimate": "--decimate",
     "frequency": "--frequency-hz",
     "shape": "--shape",
@@ -191,6 +192,20 @@ def _simulate_batch(run, params: Params, n: int, quiet: bool, samples: int, **kw
     np.asarray(tr.tau_ext_hat)  # wait for the result
     st.done(f"{n} point(s)")
     return tr
+
+
+def _warn_step_unstable(traj, nl, n: int) -> None:
+    """One stderr line when the nonlinear loop's RK4 step is outside its
+    stability region at some points (their blow-up is numerical)."""
+    bad = np.asarray(traj.step_unstable if traj.step_unstable is not None else False, bool).reshape(-1)
+    if nl is None or not bad.any():
+        return
+    click.echo(
+        f"warning: {int(bad.sum())} of {n} point(s) need a smaller RK4 step than {traj.rk4_substeps} substeps per grid "
+        f"step (--max-substeps {nl.cap}): their trajectories blow up numerically, not physically (flagged "
+        "step_unstable in the output); raise --max-substeps or --n-steps",
+        err=True,
+    )
 
 
 @cli.command()
@@ -242,13 +257,20 @@ def _simulate_batch(run, params: Params, n: int, quiet: bool, samples: int, **kw
 @click.option("--B-env", "B_env", default=0.0, type=float, help="Environment's share of B [N m s/rad].")
 @click.option("--tau-c", default=0.0, type=float, help="Coulomb friction [N m].")
 @click.option("--substeps", default=4, show_default=True, type=int, help="RK4 steps per grid step (nonlinear).")
+@click.option(
+    "--max-substeps",
+    default=64,
+    show_default=True,
+    type=int,
+    help="Most RK4 steps per grid step when the loop's fastest mode needs more than --substeps (nonlinear).",
+)
 @click.option("--decimate", default=1, show_default=True, type=int, help="Keep every N-th sample.")
 @output_option("Trajectories: netCDF-4 (.nc, .h5, .hdf5) or .csv.", "FILE", aliases=("--out",))
 @click.option("--plot", "plot", metavar="FILE.png", help="Fig. 8-style PNG.")
 @click.option("--quiet", is_flag=True, help="No progress lines.")
 @click.pass_context
 def simulate(ctx, sweep, preset, sets, shape, amplitude, t0, duration, frequency, offset, t_end, n_steps, T_s,
-             method, i_max, theta_c, B_env, tau_c, substeps, decimate, output, plot, quiet):  # fmt: skip
+             method, i_max, theta_c, B_env, tau_c, substeps, max_substeps, decimate, output, plot, quiet):  # fmt: skip
     """Simulate one point or a handful (SWEEP file or --preset/--set)."""
     from rtobjax.simulation.files import write_trajectories
     from rtobjax.simulation.nonlinear import Nonlinear
@@ -288,7 +310,9 @@ def simulate(ctx, sweep, preset, sets, shape, amplitude, t0, duration, frequency
         cmd = Command(shape, amplitude, t0, duration, frequency, offset)
         nl = None
         if i_max is not None or theta_c is not None or tau_c != 0:
-            nl = Nonlinear(i_max=i_max, theta_c=theta_c, B_env=B_env, tau_c=tau_c, substeps=substeps)
+            nl = Nonlinear(
+                i_max=i_max, theta_c=theta_c, B_env=B_env, tau_c=tau_c, substeps=substeps, max_substeps=max_substeps
+            )
         grid = check_model(t_end, n_steps, T_s, method, nl)
         if isinstance(decimate, bool) or decimate < 1:
             raise InputError(f"must be an integer >= 1, got {decimate!r}", field="decimate")
@@ -301,6 +325,7 @@ def simulate(ctx, sweep, preset, sets, shape, amplitude, t0, duration, frequency
         traj = _simulate_batch(run, params, n, quiet, samples, command=cmd, **kw)
     except InputError as e:
         raise _renamed(e, T_s_opt) from None
+    _warn_step_unstable(traj, nl, n)
     if output:
         write_trajectories(
             make_parent(output),

@@ -67,13 +67,14 @@ u`` for stiff ones whose balanced matrix is near normal (``kappa`` then
 grows like its norm), as ``scipy.linalg.expm`` on well-scaled input; no
 float64 method does better than ``kappa u``. A realisation whose large
 entries cancel (balanced ``||F h||`` orders of magnitude above the
-eigenvalues; e.g. the rigid loop's ``(theta, omega, x_d, x_r)`` states at
-large ``g_r``, where ``x_r ~ J_n g_r omega``) has ``kappa`` of 1e10..1e12:
-rounding the entries of ``F`` alone moves its ``expm`` by ~1e-6, and
-scaling and squaring (here or in scipy) is off by 1e-3 up to O(1). Such a
-loop needs better-conditioned state coordinates before discretisation
-(there ``tau_ext_hat = x_r - J_n g_r omega`` as a state, formed
-symbolically).
+eigenvalues; e.g. the rigid loop in the observers' filter states ``(theta,
+omega, x_d, x_r)`` at large ``g_r``, where ``x_r ~ J_n g_r omega``) has
+``kappa`` of 1e10..1e16: rounding the entries of ``F`` alone moves its
+``expm`` by ~1e-6, and scaling and squaring (here or in scipy) is off by
+1e-3 up to O(1). Such a loop needs better-conditioned state coordinates
+before discretisation, as :func:`rtobjax.state_space` (the estimates as
+states, formed symbolically; ``kappa`` 2.6e4 instead of 5.1e16 at issue
+15's stiff point).
 
 Range: points with a balanced ``||M||_1 >= 2^MAX_SQUARINGS`` (~1.8e19) or
 non-finite input give NaN. In float32 the scalings are limited to

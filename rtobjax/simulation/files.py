@@ -72,11 +72,11 @@ def _attr(v):
     return v
 
 
-def _model_text(T_s, method, nonlinear) -> str:
+def _model_text(T_s, method, nonlinear, substeps) -> str:
     if T_s is not None:
         return f"sampled-data controller, T_s = {T_s:g} s, observer discretisation {method} (rtobjax.digital)"
     if nonlinear is not None and nonlinear.active:
-        return f"nonlinear loop, RK4 with {nonlinear.substeps} substeps per grid step (rtobjax.nonlinear)"
+        return f"nonlinear loop, RK4 with {substeps} substeps per grid step (rtobjax.nonlinear)"
     return "continuous linear loop, exact first-order-hold discretisation (rtobjax.simulate)"
 
 
@@ -121,7 +121,9 @@ def write_trajectories(
     fields ``(n, n_t)``) and the per-point ``params`` (fields broadcast to
     ``(n,)``) to ``path``: netCDF-4 for ``.nc``/``.h5``/``.hdf5``, CSV for
     ``.csv``. ``command``, ``T_s``, ``method`` and ``nonlinear`` are the
-    settings the trajectories were simulated with (recorded in the file);
+    settings the trajectories were simulated with (recorded in the file,
+    with the RK4 substeps the batch ran, ``traj.rk4_substeps``, and for the
+    nonlinear loop each point's ``step_unstable`` flag);
     ``history`` is the root attribute's line (default: a timestamp and
     ``rtobjax simulate``). The file appears complete or not at all (written
     beside ``path``, then renamed). Returns ``path``."""
@@ -134,25 +136,32 @@ def write_trajectories(
     data = {k: np.atleast_2d(np.asarray(getattr(traj, k), dtype=np.float64)) for k in TRAJECTORY_VARIABLES}
     n = data["tau_cmd"].shape[0]
     pvals = {k: np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)) for k, v in params._asdict().items()}
+    nl = nonlinear if nonlinear is not None and nonlinear.active and T_s is None else None
+    substeps = None if nl is None else int(traj.rk4_substeps or nl.substeps)
+    flags = None
+    if nl is not None:
+        su = getattr(traj, "step_unstable", None)
+        flags = np.broadcast_to(np.asarray(False if su is None else su, dtype=bool).reshape(-1), (n,))
     with atomic_output(path) as tmp:
         if fmt == "csv":
-            _write_csv(tmp, t, data, pvals, n)
+            _write_csv(tmp, t, data, pvals, n, flags)
         else:
-            _write_netcdf(tmp, t, data, pvals, n, cmd, T_s, method, nonlinear, loop, history)
+            _write_netcdf(tmp, t, data, pvals, n, cmd, T_s, method, nonlinear, loop, history, substeps, flags)
     return path
 
 
-def _write_csv(tmp, t, data, pvals, n):
-    cols = ["point", *pvals, "t", *data]
+def _write_csv(tmp, t, data, pvals, n, flags=None):
+    extra = {} if flags is None else {"step_unstable": flags.astype(np.float64)}
+    cols = ["point", *pvals, *extra, "t", *data]
     rows = []
     for j in range(n):
-        cells = [np.full_like(t, j), *(np.full_like(t, v[j]) for v in pvals.values()), t]
+        cells = [np.full_like(t, j), *(np.full_like(t, v[j]) for v in [*pvals.values(), *extra.values()]), t]
         cells += [d[j] for d in data.values()]
         rows.append(np.column_stack(cells))
     np.savetxt(tmp, np.vstack(rows), delimiter=",", header=",".join(cols), comments="", fmt="%.17g")
 
 
-def _write_netcdf(tmp, t, data, pvals, n, cmd, T_s, method, nonlinear, loop_name, history):
+def _write_netcdf(tmp, t, data, pvals, n, cmd, T_s, method, nonlinear, loop_name, history, substeps, flags):
     import h5py
 
     from rtobjax import __version__
@@ -166,7 +175,7 @@ def _write_netcdf(tmp, t, data, pvals, n, cmd, T_s, method, nonlinear, loop_name
         "Conventions": "CF-1.11",
         "title": f"Force responses of the {loop.name} loop to a {cmd.shape} command ({n} point(s))",
         "history": history or f"{now} rtobjax simulate (rtobjax {__version__})",
-        "source": f"rtobjax {__version__}: {_model_text(T_s, method, nonlinear)}",
+        "source": f"rtobjax {__version__}: {_model_text(T_s, method, nonlinear, substeps)}",
         "references": loop.references or "",
         "comment": (
             f"command: {_command_text(cmd)}. Each trajectory is (point, time); the parameters of each point "
@@ -185,8 +194,8 @@ def _write_netcdf(tmp, t, data, pvals, n, cmd, T_s, method, nonlinear, loop_name
     }
     if T_s is not None:
         root["observer_discretisation"] = method
-    if nonlinear is not None and nonlinear.active:
-        root["rk4_substeps"] = int(nonlinear.substeps)
+    if substeps is not None:
+        root["rk4_substeps"] = substeps
     coords = " ".join([*pvals, *settings])
     with h5py.File(tmp, "w", track_order=True) as f:
         for k, v in root.items():
@@ -209,6 +218,14 @@ def _write_netcdf(tmp, t, data, pvals, n, cmd, T_s, method, nonlinear, loop_name
             d = f.create_dataset(k, data=np.float64(v))
             d.attrs["units"] = _attr(_SETTINGS[k][0])
             d.attrs["long_name"] = _attr(_SETTINGS[k][1])
+        if flags is not None:
+            from rtobjax.sweeping.atlas import bool_attrs
+
+            d = f.create_dataset("step_unstable", data=flags.astype(np.uint8))
+            d.dims[0].attach_scale(pt)
+            d.attrs["long_name"] = _attr("RK4 step outside its stability region: trajectory not trusted")
+            for key, val in bool_attrs("the blow-up of such a point is numerical, not physical").items():
+                d.attrs[key] = _attr(val)
         for k, v in data.items():
             d = f.create_dataset(k, data=v, compression="gzip", chunks=(1, len(t)) if len(t) else None)
             d.dims[0].attach_scale(pt)

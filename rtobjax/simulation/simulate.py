@@ -1,6 +1,7 @@
 """Time-domain simulation of the continuous linear loop, for a batch of points.
 
-The loop is :func:`rtobjax.state_space` (states ``theta, omega, x_d, x_r``;
+The loop is :func:`rtobjax.state_space` (states ``theta, omega,
+tau_dis_hat, tau_ext_hat``, the well-conditioned realisation;
 ``../shared/notes/closed-loop-model.md``). The force command ``tau_cmd(t)`` is
 one of :class:`Command`'s shapes (step, ramp, sine), sampled on a uniform grid
 ``t_k = k dt``, ``dt = t_end / n_steps``, ``k = 0..n_steps``.
@@ -138,12 +139,11 @@ class Trajectory(NamedTuple):
 
 
 def current_gains(p: Params):
-    """Current reference as a linear form of the state and the command:
-    ``i = k_w omega + k_d x_d + k_r x_r + k_c tau_cmd`` [A] (from the notes'
+    """Current reference as a linear form of the estimates and the command:
+    ``i = k_d tau_dis_hat + k_r tau_ext_hat + k_c tau_cmd`` [A] (the notes'
     ``i = (J_n/K_tn) K_p (tau_cmd - tau_ext_hat) + tau_dis_hat / K_tn``)."""
     k_c = p.J_n * p.K_p / p.K_tn
-    k_w = (p.J_n * p.K_p * p.J_n * p.g_r - p.J_n * p.g_d) / p.K_tn
-    return k_w, 1.0 / p.K_tn, -k_c, k_c
+    return 1.0 / p.K_tn, -k_c, k_c
 
 
 def _matvec(M, x):
@@ -154,12 +154,12 @@ def _matvec(M, x):
 
 def linear_coefficients(p: Params, grid: Grid):
     """Per-point constants of the exact recursion: ``(Ad (4, 4), g0 (4,), g1
-    (4,), c (4,), (k_w, k_d, k_r, k_c))`` (:func:`discretize_foh`,
+    (4,), (k_d, k_r, k_c))`` (:func:`discretize_foh`,
     :func:`current_gains`). Split from the scan so that :func:`time_metrics`
     computes them once per wave of blocks, outside the worker threads."""
-    A, b, c, _ = state_space(p)
+    A, b, _, _ = state_space(p)
     Ad, g0, g1 = discretize_foh(A, b, grid.dt)
-    return Ad, g0, g1, c, current_gains(p)
+    return Ad, g0, g1, current_gains(p)
 
 
 def linear_scan(p: Params, cmd: Command, grid: Grid, step_out, init_acc, coefs=None):
@@ -169,17 +169,17 @@ def linear_scan(p: Params, cmd: Command, grid: Grid, step_out, init_acc, coefs=N
     called at every grid point ``k = 0..n_steps``. Returns the final ``acc``.
     ``coefs``: :func:`linear_coefficients` of ``p`` if already computed.
     """
-    Ad, g0, g1, c, (k_w, k_d, k_r, k_c) = linear_coefficients(p, grid) if coefs is None else coefs
+    Ad, g0, g1, (k_d, k_r, k_c) = linear_coefficients(p, grid) if coefs is None else coefs
     dt = grid.dt
 
     def outputs(x, u):
-        th, w, xd, xr = x
+        th, w, td, te = x
         return {
             "tau_cmd": u,
             "theta": th,
             "omega": w,
-            "i": k_w * w + k_d * xd + k_r * xr + k_c * u,
-            "tau_ext_hat": c[1] * w + c[3] * xr,
+            "i": k_d * td + k_r * te + k_c * u,
+            "tau_ext_hat": te,
             "tau_env": p.K_env * th + p.B * w,
         }
 
@@ -201,9 +201,9 @@ def linear_scan(p: Params, cmd: Command, grid: Grid, step_out, init_acc, coefs=N
 
 def simulate_linear_point(p: Params, cmd: Command = DEFAULT_COMMAND, grid: Grid = DEFAULT_GRID):
     """Trajectories of one point (scalar fields): dict of ``(n_steps + 1,)`` arrays."""
-    A, b, c, _ = state_space(p)
+    A, b, _, _ = state_space(p)
     Ad, g0, g1 = discretize_foh(A, b, grid.dt)
-    k_w, k_d, k_r, k_c = current_gains(p)
+    k_d, k_r, k_c = current_gains(p)
     t = jnp.arange(grid.n_steps + 1) * grid.dt
     u = command_signal(cmd, t)
 
@@ -216,13 +216,13 @@ def simulate_linear_point(p: Params, cmd: Command = DEFAULT_COMMAND, grid: Grid 
     x0 = [jnp.zeros((), A.dtype)] * 4
     _, xs = jax.lax.scan(body, x0, (u[:-1], u[1:]))
     X = jnp.concatenate([jnp.zeros((1, 4), A.dtype), xs])
-    th, w, xd, xr = X.T
+    th, w, td, te = X.T
     return {
         "tau_cmd": u,
         "theta": th,
         "omega": w,
-        "i": k_w * w + k_d * xd + k_r * xr + k_c * u,
-        "tau_ext_hat": c[1] * w + c[3] * xr,
+        "i": k_d * td + k_r * te + k_c * u,
+        "tau_ext_hat": te,
         "tau_env": p.K_env * th + p.B * w,
     }
 

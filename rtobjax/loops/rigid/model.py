@@ -1,14 +1,28 @@
 """The closed loop of the paper (Fig. 3) in state-space and polynomial form.
 
-States ``x = (theta, omega, x_d, x_r)``: motor angle [rad], speed [rad/s], and
-the low-pass filter states of the DOB and RTOB [N m], with
-``tau_dis_hat = x_d - J_n g_d omega`` and ``tau_ext_hat = x_r - J_n g_r omega``::
+The paper's loop is written with the observers' low-pass filter states
+``x_d, x_r`` [N m], ``tau_dis_hat = x_d - J_n g_d omega`` and ``tau_ext_hat
+= x_r - J_n g_r omega``::
 
     theta' = omega
     omega' = (K_t i - B omega - K_env theta) / J
     x_d'   = -g_d x_d + g_d (K_tn i + J_n g_d omega)                 (paper eq. 1)
     x_r'   = -g_r x_r + g_r (K_tn i + J_n g_r omega - B_n omega)      (RTOB)
     i      = (J_n/K_tn) K_p (tau_cmd - tau_ext_hat) + tau_dis_hat / K_tn
+
+(the realisation of :data:`rtobjax.loops.RIGID`'s controller, which needs
+them: a proper controller cannot differentiate omega). :func:`state_space`
+takes the estimates themselves as states, ``x = (theta, omega, tau_dis_hat,
+tau_ext_hat)``, where the closed loop supplies ``omega'``::
+
+    tau_dis_hat' = g_d (K_tn i - J_n omega' - tau_dis_hat)
+    tau_ext_hat' = g_r (K_tn i - J_n omega' - B_n omega - tau_ext_hat)
+
+The two are similar (``x_d = tau_dis_hat + J_n g_d omega``, ...) but not
+equally conditioned: at large ``g_r J_n K_p`` the filter states carry
+``J_n g_r omega`` terms that cancel to the estimate, their matrix has
+entries ~1e13 for eigenvalues ~1e5, and its exponential's condition number
+reaches ~1e10 (issue 15), while the estimates' realisation keeps it ~1e2.
 
 Input ``tau_cmd`` [N m], output ``tau_ext_hat`` [N m].
 
@@ -119,27 +133,33 @@ def numerator(p: Params) -> tuple[jnp.ndarray, ...]:
 
 
 def state_space(p: Params):
-    """``(A, b, c, d)`` of the loop at one point (scalar fields).
+    """``(A, b, c, d)`` of the loop at one point (scalar fields), in the states
+    ``(theta, omega, tau_dis_hat, tau_ext_hat)`` (module docstring).
 
     ``A``: (4, 4), ``b``: (4,), ``c``: (4,), ``d``: scalar, with
-    ``x' = A x + b tau_cmd`` and ``tau_ext_hat = c . x``. Use ``jax.vmap`` for a
-    batch.
+    ``x' = A x + b tau_cmd`` and ``tau_ext_hat = c . x = x[3]``. Use
+    ``jax.vmap`` for a batch.
     """
-    # Entries written out after substituting i (the terms x_d - x_d of the DOB
-    # row cancel symbolically, so they are formed without rounding); each entry
-    # is tests/test_model.py's sympy Jacobian of the state equations above.
-    J, J_n, K_t, K_tn, g_d, g_r, K_p = p.J, p.J_n, p.K_t, p.K_tn, p.g_d, p.g_r, p.K_p
-    z = jnp.zeros_like(J * J_n * K_t * K_tn * p.B * p.B_n * p.K_env * g_d * g_r * K_p)
-    kap = K_t / K_tn
-    w_i = J_n * (J_n * K_p * g_r - g_d)  # K_tn * (d i / d omega)
+    # With v = K_tn i = J_n K_p (tau_cmd - tau_ext_hat) + tau_dis_hat, the
+    # observers' input is K_tn i - J_n omega' = (dJ / J) v + (J_n / J) (B omega
+    # + K_env theta): the difference K_tn i - J_n omega' is formed
+    # symbolically, through dJ = J - kappa J_n, which is exactly 0 when the
+    # nominal model is exact. Each entry is tests/test_model.py's sympy
+    # transform of the filter-state Jacobian.
+    J, J_n, g_d, g_r, K_p = p.J, p.J_n, p.g_d, p.g_r, p.K_p
+    z = jnp.zeros_like(J * J_n * p.K_t * p.K_tn * p.B * p.B_n * p.K_env * g_d * g_r * K_p)
+    kap, dJ, _ = mismatch(p)
+    r = dJ / J
+    n = J_n / J
+    k = J_n * K_p
     A = jnp.stack(
         [
             jnp.stack([z, 1.0 + z, z, z]),
-            jnp.stack([-p.K_env / J, (kap * w_i - p.B) / J, kap / J, -kap * J_n * K_p / J]),
-            jnp.stack([z, g_d * J_n * J_n * K_p * g_r, z, -g_d * J_n * K_p]),
-            jnp.stack([z, g_r * (w_i + J_n * g_r - p.B_n), g_r + z, -g_r * (1.0 + J_n * K_p)]),
+            jnp.stack([-p.K_env / J, -p.B / J, kap / J, -kap * k / J]),
+            jnp.stack([g_d * n * p.K_env, g_d * n * p.B, -g_d * kap * n, -g_d * r * k]),
+            jnp.stack([g_r * n * p.K_env, g_r * (J_n * p.B - J * p.B_n) / J, g_r * r, -g_r * (1.0 + r * k)]),
         ]
     )
-    b = jnp.stack([z, kap * J_n * K_p / J, g_d * J_n * K_p, g_r * J_n * K_p])
-    c = jnp.stack([z, -J_n * g_r + z, z, 1.0 + z])
+    b = jnp.stack([z, kap * k / J, g_d * r * k, g_r * r * k])
+    c = jnp.stack([z, z, z, 1.0 + z])
     return A, b, c, z
