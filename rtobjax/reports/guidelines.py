@@ -920,8 +920,8 @@ def to_markdown(g: Guidelines, level: int = 2) -> str:
     L.append("")
     if not any(a["bandwidth_metric"] for a in g.atlases):
         L += [
-            "No atlas has a force-bandwidth metric: the requirement uses K_p / max_stable_K_p and the "
-            "margin uses the spectral abscissa only.",
+            "No atlas has a force-bandwidth metric: the requirement is on the gain limit only and the "
+            "margin is the spectral abscissa only.",
             "",
         ]
     L += [f"{h}# Guidelines in brief (robust over every environment / mismatch case given)", ""]
