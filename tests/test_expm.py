@@ -193,6 +193,7 @@ def test_stiff_eigenvalues_up_to_1e11_within_their_conditioning():
     assert max(ratio) <= 1.0
 
 
+@pytest.mark.slow  # 80 s of compiles; the default suite differentiates expm_hold in tests/test_grad_time.py
 def test_grad_and_jacfwd_match_central_differences():
     # a stiff, badly scaled FOH case (~30 squarings) and a mild one under one
     # vmap, so the two points take different numbers of squarings

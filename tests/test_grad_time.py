@@ -89,7 +89,12 @@ def _points(loop, n, seed):
     return x[stable][:n]
 
 
-@pytest.mark.parametrize("case", list(CASES))
+#: the two-inertia case (~35 s of compile) runs with -m slow; its digital
+#: loop shares the rigid digital case's code path
+SLOW_CASES = {"two_inertia-digital"}
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES else c for c in CASES])
 def test_grad_matches_finite_differences(case):
     loop_name, group, opts, n_points, mode = CASES[case]
     loop, grp = r.LOOPS[loop_name], GROUPS[group]

@@ -35,6 +35,7 @@ def test_all_off_equals_linear_4th_order():
     assert errs[-1] < 1e-7
 
 
+@pytest.mark.slow  # 4 compiles (~45 s); the 4th order is checked by default in the all-off case above
 def test_smooth_coulomb_4th_order():
     nl = lambda s: Nonlinear(tau_c=0.02, omega_s=0.5, substeps=s)  # noqa: E731
     ys = [_y(nl(s), cmd=Command("sine", 1.0, frequency=5.0)) for s in (1, 2, 4, 8)]
