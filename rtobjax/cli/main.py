@@ -15,8 +15,16 @@ from rtobjax.errors import InputError
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="rtobjax")
-def cli():
+@click.option(
+    "--no-compile-cache",
+    is_flag=True,
+    help="Do not keep compiled kernels on disk (default: ~/.cache/rtobjax; RTOBJAX_COMPILE_CACHE=off or a folder).",
+)
+def cli(no_compile_cache):
     """Stability atlases of RTOB/DOB force controllers (JAX)."""
+    from rtobjax.cli.cache import enable
+
+    enable(not no_compile_cache)
 
 
 def _register():

@@ -1,0 +1,87 @@
+"""The command line's persistent compilation cache (``rtobjax/cli/cache.py``):
+where it goes, how it is turned off, and that a second run of a sweep loads
+its kernels from it and writes the same atlas."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from rtobjax.cli import cache
+
+SWEEP = """
+[sweep]
+name = "cache"
+loop = "rigid"
+metrics = ["stability"]
+
+[params]
+preset = "hard"
+K_p = [400, 1000]
+g_d = { geomspace = [10, 10000, 7] }
+g_r = { geomspace = [10, 10000, 7] }
+"""
+
+
+def test_folder_from_the_environment(monkeypatch, tmp_path):
+    import jax
+
+    monkeypatch.delenv(cache.ENV, raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache.cache_dir() == tmp_path / "xdg" / "rtobjax" / f"jax-{jax.__version__}"
+    monkeypatch.delenv("XDG_CACHE_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert cache.cache_dir() == tmp_path / "home" / ".cache" / "rtobjax" / f"jax-{jax.__version__}"
+    monkeypatch.setenv(cache.ENV, str(tmp_path / "mine"))
+    assert cache.cache_dir() == tmp_path / "mine"
+    for off in ("off", "0", "No", "false", ""):
+        monkeypatch.setenv(cache.ENV, off)
+        assert cache.cache_dir() is None
+
+
+def _env(folder):
+    env = dict(os.environ)
+    # the test suite's own cache (conftest.py) would win over the CLI's
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    env.pop("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", None)
+    env[cache.ENV] = str(folder)
+    return env
+
+
+def _sweep(tmp_path, out, folder, *extra):
+    toml = tmp_path / "cache.toml"
+    toml.write_text(SWEEP)
+    cmd = [sys.executable, "-c", "from rtobjax.cli.main import main; main()", *extra]
+    cmd += ["sweep", str(toml), "-o", str(out), "--quiet"]
+    proc = subprocess.run(cmd, env=_env(folder), capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+
+
+def _entries(folder: Path) -> set[str]:
+    return {p.name for p in folder.iterdir()} if folder.exists() else set()
+
+
+def test_second_run_loads_the_kernels_and_writes_the_same_atlas(tmp_path):
+    folder = tmp_path / "jax-cache"
+    a, b = tmp_path / "a.h5", tmp_path / "b.h5"
+    _sweep(tmp_path, a, folder)
+    first = _entries(folder)
+    # the stability kernel takes over MIN_COMPILE_SECONDS to compile: it is stored
+    assert any("analyze" in name or "stability" in name or name.startswith("jit_") for name in first), first
+    _sweep(tmp_path, b, folder)
+    assert _entries(folder) == first  # every kernel came from the cache
+    with h5py.File(a) as fa, h5py.File(b) as fb:
+        names = [k for k in fa if isinstance(fa[k], h5py.Dataset) and fa[k].ndim > 1]
+        assert names
+        for k in names:
+            np.testing.assert_array_equal(fa[k][()], fb[k][()], err_msg=k)
+
+
+def test_off_writes_nothing(tmp_path):
+    # --no-compile-cache (RTOBJAX_COMPILE_CACHE=off goes the same way: cache_dir() is None)
+    folder = tmp_path / "never"
+    _sweep(tmp_path, tmp_path / "a.h5", folder, "--no-compile-cache")
+    assert not folder.exists()
