@@ -26,6 +26,7 @@ import numpy as np
 
 from rtobjax.errors import InputError
 from rtobjax.metrics import EXTRA_PARAMS, get_group
+from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, blocked
 from rtobjax.sweeping.layout import Layout, plan
 from rtobjax.sweeping.spec import SweepSpec
 
@@ -138,6 +139,8 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
         mesh = jax.sharding.Mesh(np.array(devices), ("points",))
         sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("points"))
 
+    cpu = sharding is None and devices[0].platform == "cpu"
+
     def axis_values(i, lead, k0):
         c = coords[i]
         if i < k:
@@ -167,11 +170,17 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
             # over cache-sized sub-blocks (as rtobjax.simulate.time_metrics)
             blocks = jax.lax.map(jax.vmap(point), {n: v.reshape(size // sub, sub) for n, v in values.items()})
             out = {m: v.reshape(-1) for m, v in blocks.items()}
+        elif cpu and size > BLOCK:
+            # the report's kernels pass intermediates through memory: on a
+            # CPU, in cache-sized blocks, as rtobjax.analyze (numerics.batch.
+            # blocked; a GPU runs the whole tile at once)
+            keys = list(values)
+            out = blocked(lambda q: jax.vmap(point)(dict(zip(keys, q, strict=True))), tuple(values[n] for n in keys))
         else:
             out = jax.vmap(point)(values)
         return {m: out[m].astype(dtypes[m]) for m in dtypes}
 
-    jitted = jax.jit(kernel)
+    jitted = jax.jit(kernel, compiler_options=CPU_OPTIONS if cpu else None)
 
     def call(c: int):
         lead, t = _lead_index(layout, c)
