@@ -161,6 +161,35 @@ def test_compression_modes_change_filters_not_values(tmp_path):
             np.testing.assert_array_equal(a[k][...], c[k][...])
 
 
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_direct_chunk_writes_equal_the_hdf5_filter_path(tmp_path, monkeypatch, dtype):
+    # chunks shuffled and deflated by rtobjax (threads, write_direct_chunk)
+    # against HDF5's own filters (the _deflate_level fallback), edge chunks
+    # (chunk 50 does not divide the axis) and uint8 flags included
+    from rtobjax.sweeping import store
+
+    text = SMALL.format(chunk=50).replace('metrics = ["stability"]', f'metrics = ["stability"]\ndtype = "{dtype}"')
+    spec = parse_sweep(text, source="small.toml")
+    direct = rtobjax.sweep(spec, tmp_path / "direct.h5")
+    calls = []
+    monkeypatch.setattr(store, "_deflate_level", lambda d, cs: calls.append(d.name) or None)
+    plain = rtobjax.sweep(spec, tmp_path / "plain.h5")
+    assert calls  # the fallback ran
+    with h5py.File(direct) as a, h5py.File(plain) as b:
+        names = [k for k in b if isinstance(b[k], h5py.Dataset)]
+        assert set(names) == {k for k in a if isinstance(a[k], h5py.Dataset)}
+        for k in names:
+            assert (a[k].compression, a[k].compression_opts, a[k].shuffle) == (
+                b[k].compression,
+                b[k].compression_opts,
+                b[k].shuffle,
+            ), k
+            assert a[k].dtype == b[k].dtype and a[k].chunks == b[k].chunks, k
+            np.testing.assert_array_equal(a[k][...], b[k][...], err_msg=k)
+        f1 = a["f1"]
+        assert any(n % c for n, c in zip(f1.shape, f1.chunks, strict=True))  # an edge chunk was written
+
+
 TIME_SWEEP = """
 [sweep]
 name = "time-small"

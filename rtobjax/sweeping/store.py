@@ -1238,13 +1238,71 @@ def _datasets(f, spec) -> dict:
     return {k: f[k] for k in spec.outputs()}
 
 
+_POOL: list = []
+
+
+def _pool():
+    """The threads that filter chunks (zlib releases the GIL): one per core."""
+    if not _POOL:
+        from concurrent.futures import ThreadPoolExecutor
+
+        from rtobjax.simulation.simulate import default_workers
+
+        _POOL.append(ThreadPoolExecutor(max(1, default_workers()), thread_name_prefix="rtobjax-deflate"))
+    return _POOL[0]
+
+
+def _deflate_level(d, chunk_shape) -> int | None:
+    """The gzip level when dataset ``d``'s filter pipeline is exactly shuffle
+    then deflate (what :mod:`rtobjax.sweeping.atlas` creates) on chunks of
+    ``chunk_shape``, so its chunks can be filtered here; else ``None``."""
+    if d.chunks != tuple(chunk_shape) or d.compression != "gzip" or not d.shuffle:
+        return None
+    if d.fletcher32 or d.scaleoffset is not None:
+        return None
+    plist = d.id.get_create_plist()
+    if plist.get_nfilters() != 2 or [plist.get_filter(i)[0] for i in range(2)] != [2, 1]:  # H5Z_FILTER_SHUFFLE, DEFLATE
+        return None
+    return int(d.compression_opts)
+
+
+def _filtered_chunk(v: np.ndarray, shape, chunk_shape, level: int) -> bytes:
+    """One chunk's bytes as HDF5's shuffle + deflate filters store them: the
+    chunk padded to ``chunk_shape`` (an edge chunk; the padding is never
+    read), its bytes shuffled (byte ``j`` of every element together, the
+    H5Z shuffle filter's transposition) and zlib-compressed (H5Z deflate is
+    zlib's ``compress2``, the same stream format)."""
+    a = v.reshape(shape)
+    if tuple(shape) != tuple(chunk_shape):
+        full = np.zeros(chunk_shape, a.dtype)
+        full[tuple(slice(0, n) for n in shape)] = a
+        a = full
+    a = np.ascontiguousarray(a)
+    raw = a.view(np.uint8).reshape(-1, a.dtype.itemsize).T.tobytes() if a.dtype.itemsize > 1 else a.tobytes()
+    return zlib.compress(raw, level)
+
+
 def _write_tile(ds, layout, c: int, flat: dict[str, np.ndarray]):
     """Write chunk ``c``'s flat per-metric arrays into its hyperslab (one HDF5
-    chunk) of the datasets ``ds`` (``{metric: dataset}``, or the file)."""
+    chunk) of the datasets ``ds`` (``{metric: dataset}``, or the file).
+
+    Gzip-compressed metrics are filtered here, in parallel threads, and
+    written with ``write_direct_chunk`` (HDF5's own filter pass is
+    single-threaded: most of a stability sweep's time); the file is the
+    same, read through the dataset's filters by every HDF5 reader
+    (``tests/test_sweep.py`` compares every dataset with the filter path)."""
     sl = layout.chunk(c)[2]
     shape = tuple(x.stop - x.start for x in sl)
+    cs = layout.chunk_shape
+    levels = {k: _deflate_level(ds[k], cs) for k in flat}
+    direct = [k for k, lvl in levels.items() if lvl is not None]
+    blobs = list(_pool().map(lambda k: _filtered_chunk(flat[k], shape, cs, levels[k]), direct)) if direct else []
+    offset = tuple(x.start for x in sl)
+    for k, blob in zip(direct, blobs, strict=True):
+        ds[k].id.write_direct_chunk(offset, blob)
     for k, v in flat.items():
-        ds[k][sl] = v.reshape(shape)
+        if levels[k] is None:
+            ds[k][sl] = v.reshape(shape)
 
 
 def write_atlas_from_journal(spec, layout, journals, kinds, out: Path):
