@@ -89,6 +89,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rtobjax.numerics.bits import pow2 as _pow2
+
 __all__ = ["expm_hold", "TAYLOR_DEGREE", "MAX_SQUARINGS", "BALANCE_SWEEPS"]
 
 #: Taylor degree; with ||X||_1 < 1 the remainder is <= 1/19! (see module docstring)
@@ -104,16 +106,6 @@ BALANCE_SWEEPS = 4
 
 #: 1 / k!, k = 0..TAYLOR_DEGREE, as Python floats (rounded once, from exact integers)
 _INV_FACT = [1.0 / float(np.prod(np.arange(1, k + 1, dtype=object))) if k else 1.0 for k in range(TAYLOR_DEGREE + 1)]
-
-
-def _pow2(k, dtype):
-    """``2^k`` exactly (bit pattern of a normal number; ``k`` an int32 array
-    within the normal range of ``dtype``). ``jnp.ldexp`` goes through
-    ``2 ** e``, whose exactness depends on the backend's ``pow``."""
-    fi = jnp.finfo(dtype)
-    itype = jnp.int64 if fi.bits == 64 else jnp.int32
-    biased = jnp.clip(jnp.asarray(k, itype), fi.minexp, fi.maxexp - 1) + (fi.maxexp - 1)
-    return jax.lax.bitcast_convert_type(biased << fi.nmant, dtype)
 
 
 def _exponent(x):

@@ -19,6 +19,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .bits import exponent as _exponent
+from .bits import pow2 as _pow2
+
 __all__ = ["MARGINAL_RTOL", "Routh", "charpoly", "polyval_jw", "routh", "routh_stable", "ss_numerator"]
 
 MARGINAL_RTOL = 1e-9
@@ -186,21 +189,6 @@ def routh_stable(c):
     """
     R, _, _ = _routh_core(_float(c), None)
     return functools.reduce(jnp.logical_and, [r > 0 for r in R])
-
-
-def _exponent(x):
-    """``floor(log2 x)`` (integer array) for positive normal ``x``."""
-    fi = jnp.finfo(x.dtype)
-    itype = jnp.int64 if fi.bits == 64 else jnp.int32
-    return ((jax.lax.bitcast_convert_type(x, itype) >> fi.nmant) & (2 * fi.maxexp - 1)) - (fi.maxexp - 1)
-
-
-def _pow2(k, dtype):
-    """``2.0**k`` for integer arrays ``k``, clipped to the normal range."""
-    fi = jnp.finfo(dtype)
-    itype = jnp.int64 if fi.bits == 64 else jnp.int32
-    bias = fi.maxexp - 1
-    return jax.lax.bitcast_convert_type((jnp.clip(k, 1 - bias, bias).astype(itype) + bias) << fi.nmant, dtype)
 
 
 def _balance(A, sweeps):

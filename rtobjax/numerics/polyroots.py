@@ -100,6 +100,9 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from .bits import exponent as _expo
+from .bits import layout as _layout
+from .bits import pow2 as _pow2
 from .fusion import fused
 from .polynomial import routh_stable
 
@@ -113,30 +116,10 @@ _REAL_TOL = 0.25  # |Im x| / Re x up to which a root x of R is taken as real
 _SINKS = 14  # most outputs one fused value may feed (see _fused)
 
 
-def _layout(dtype):
-    fi = jnp.finfo(dtype)
-    return (jnp.int64 if fi.bits == 64 else jnp.int32), fi.maxexp - 1, fi.nmant
-
-
-def _pow2(k, dtype):
-    """``2**k`` for integer ``k`` (clipped to the normal range), from the exponent bits.
-    A constant scale: no derivative flows through ``k``."""
-    itype, bias, mant = _layout(dtype)
-    k = jnp.clip(lax.stop_gradient(jnp.asarray(k)).astype(itype), 1 - bias, bias)
-    return lax.bitcast_convert_type((k + bias) << mant, dtype)
-
-
 def _times_pow2(x, k):
     """``x * 2**k`` for integer ``k`` in twice the exponent range (two exact steps)."""
     h = k >> 1
     return x * _pow2(h, x.dtype) * _pow2(k - h, x.dtype)
-
-
-def _expo(x):
-    """``floor(log2 |x|)`` of a normal ``x`` as an integer (exponent bits; piecewise
-    constant, so it is read from ``stop_gradient(x)``)."""
-    itype, bias, mant = _layout(x.dtype)
-    return ((lax.bitcast_convert_type(lax.stop_gradient(x), itype) >> mant) & (2 * bias + 1)) - bias
 
 
 def _log2_rough(x):

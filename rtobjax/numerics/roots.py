@@ -49,6 +49,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rtobjax.numerics.bits import layout, pow2
 from rtobjax.numerics.fusion import fused
 
 __all__ = [
@@ -144,23 +145,6 @@ def _cos_acos_third(c):
     return _COS_ACOS_THIRD[0] + x * b1 - b2
 
 
-def _float_layout(dtype):
-    # (integer type of the same width, exponent bias, mantissa bits)
-    if jnp.dtype(dtype) == jnp.float32:
-        return jnp.int32, 127, 23
-    return jnp.int64, 1023, 52
-
-
-def pow2(k, dtype=jnp.float64):
-    """``2.0**k`` in ``dtype`` (float32 or float64) for integer arrays ``k``,
-    clipped to the normal range (float64: [-1022, 1023]), built from the
-    exponent bits: exact, and ~10x cheaper than ``jnp.ldexp`` (3.7 ns per
-    point on 2 cores), which also handles subnormals."""
-    itype, bias, mant = _float_layout(dtype)
-    k = jnp.clip(jnp.asarray(k).astype(itype), 1 - bias, bias)
-    return jax.lax.bitcast_convert_type((k + bias) << mant, dtype)
-
-
 def pow2_below_inverse(x):
     """``2^-floor(log2 x)`` for positive normal ``x`` (float32 or float64),
     exact, from the exponent bits alone (so ``x * pow2_below_inverse(x)`` is
@@ -168,7 +152,7 @@ def pow2_below_inverse(x):
     2^(emax)``; meaningless for 0, subnormal, inf and NaN (mask those). Four
     integer operations, where ``frexp`` followed by :func:`pow2` takes ~20
     (subnormal handling, special values)."""
-    itype, bias, mant = _float_layout(x.dtype)
+    itype, bias, mant = layout(x.dtype)
     biased = jax.lax.bitcast_convert_type(x, itype) >> mant
     return jax.lax.bitcast_convert_type(jnp.maximum(2 * bias - biased, 1) << mant, x.dtype)
 
