@@ -83,6 +83,7 @@ from rtobjax.errors import InputError
 from rtobjax.loops.rigid.model import char_poly
 from rtobjax.loops.rigid.params import Params
 from rtobjax.numerics.polyroots import roots
+from rtobjax.numerics.roots import quadratic_roots
 from rtobjax.simulation import step_metrics as sm
 from rtobjax.simulation.base import Command, Grid, broadcast_params, command_signal, metric_options
 
@@ -256,20 +257,6 @@ def _regimes(p: Params, nl: Nonlinear):
     return [(K, B + c) for K, B in loads for c in slopes]
 
 
-def _plant_roots(J, B, K):
-    """Roots ``(re1, im1, re2, im2)`` of ``J s^2 + B s + K`` (``J > 0``,
-    ``B, K >= 0``), without cancellation (the larger root from ``q =
-    -(B + sqrt(disc)) / 2``, the other as ``K / q``)."""
-    disc = B * B - 4.0 * J * K
-    sq = jnp.sqrt(jnp.abs(disc))
-    q = -0.5 * (B + sq)
-    real = disc >= 0
-    r1 = jnp.where(real, q / J, -0.5 * B / J)
-    r2 = jnp.where(real, jnp.where(q != 0, K / jnp.where(q != 0, q, 1.0), 0.0), -0.5 * B / J)
-    im = jnp.where(real, 0.0, 0.5 * sq / J)
-    return r1, im, r2, -im
-
-
 def regime_eigenvalues(p: Params, nl: Nonlinear):
     """Eigenvalues [rad/s] of every linear regime of the model at one point
     (module docstring): ``(re, im)``, two ``(4 r,)`` arrays for ``r``
@@ -288,7 +275,7 @@ def regime_eigenvalues(p: Params, nl: Nonlinear):
     re, im = [re.reshape(-1)], [im.reshape(-1)]
     if nl.i_max is not None:  # the current held at its limit: (s + g_d)(s + g_r)(J s^2 + B s + K)
         for K, B in loads:
-            r1, i1, r2, i2 = _plant_roots(p.J, B, K)
+            r1, i1, r2, i2 = quadratic_roots(B / p.J, K / p.J)
             re.append(jnp.stack([-p.g_d, -p.g_r, r1, r2]))
             im.append(jnp.stack([0.0 * p.g_d, 0.0 * p.g_r, i1, i2]))
     return jnp.concatenate(re), jnp.concatenate(im)
