@@ -42,6 +42,16 @@ def test_folder_from_the_environment(monkeypatch, tmp_path):
         assert cache.cache_dir() is None
 
 
+def test_unwritable_folder_warns_and_runs_without(monkeypatch, tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.setenv(cache.ENV, str(blocker / "cache"))  # a folder under a regular file
+    assert cache.enable() is None
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("warning: compile cache") and str(blocker / "cache") in err[0]
+
+
 def _env(folder):
     env = dict(os.environ)
     # the test suite's own cache (conftest.py) would win over the CLI's

@@ -52,8 +52,10 @@ def cache_dir() -> Path | None:
 
 def enable(on: bool = True) -> Path | None:
     """Point JAX's persistent compilation cache at :func:`cache_dir` (before
-    anything is compiled). Returns the folder in use, or ``None`` (off, or the
-    folder cannot be created: the run goes on without a cache)."""
+    anything is compiled). Returns the folder in use, or ``None``: off, or the
+    folder cannot be created (one warning line on stderr naming it; the run
+    goes on without a cache, which changes only its speed)."""
+    import click
     import jax
 
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
@@ -63,7 +65,12 @@ def enable(on: bool = True) -> Path | None:
         return None
     try:
         d.mkdir(parents=True, exist_ok=True)
-    except OSError:
+    except OSError as e:
+        click.echo(
+            f"warning: compile cache {d}: cannot create it ({e.strerror or e}); running without one "
+            f"(set {ENV} to another folder or to off)",
+            err=True,
+        )
         return None
     jax.config.update("jax_compilation_cache_dir", str(d))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
