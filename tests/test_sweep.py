@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import rtobjax
+from rtobjax.errors import InputError
 from rtobjax.sweeping.layout import plan
 from rtobjax.sweeping.spec import parse_sweep
 
@@ -161,33 +162,58 @@ def test_compression_modes_change_filters_not_values(tmp_path):
             np.testing.assert_array_equal(a[k][...], c[k][...])
 
 
+@pytest.mark.parametrize("backend", ["isal", "zlib"])
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
-def test_direct_chunk_writes_equal_the_hdf5_filter_path(tmp_path, monkeypatch, dtype):
-    # chunks shuffled and deflated by rtobjax (threads, write_direct_chunk)
-    # against HDF5's own filters (the _deflate_level fallback), edge chunks
-    # (chunk 50 does not divide the axis) and uint8 flags included
-    from rtobjax.sweeping import store
+def test_direct_chunk_writes_equal_the_hdf5_filter_path(tmp_path, monkeypatch, dtype, backend):
+    # chunks shuffled and deflated by rtobjax (threads, write_direct_chunk;
+    # ISA-L or zlib), streamed and from a journal (a resumed run's pass),
+    # against HDF5's own filters (the shuffle_deflate_level fallback); edge
+    # chunks (chunk 50 does not divide the axis) and uint8 flags included
+    import zlib
 
+    from rtobjax.sweeping import deflate, store
+
+    if backend == "isal" and deflate._isal is None:
+        pytest.skip("isal has no wheel for this platform: only the zlib fallback runs here")
+    monkeypatch.setenv(deflate.ENV, backend)
+    assert deflate.backend() == backend
     text = SMALL.format(chunk=50).replace('metrics = ["stability"]', f'metrics = ["stability"]\ndtype = "{dtype}"')
     spec = parse_sweep(text, source="small.toml")
     direct = rtobjax.sweep(spec, tmp_path / "direct.h5")
+    journal = store.run_sweep(spec, tmp_path / "journal.h5", finalize=False)
+    store.run_sweep(spec, journal, resume=True)  # every chunk journaled: the atlas is written from the journal
     calls = []
-    monkeypatch.setattr(store, "_deflate_level", lambda d, cs: calls.append(d.name) or None)
+    monkeypatch.setattr(deflate, "shuffle_deflate_level", lambda d, cs: calls.append(d.name) or None)
     plain = rtobjax.sweep(spec, tmp_path / "plain.h5")
     assert calls  # the fallback ran
-    with h5py.File(direct) as a, h5py.File(plain) as b:
+    with h5py.File(direct) as a, h5py.File(journal) as j, h5py.File(plain) as b:
         names = [k for k in b if isinstance(b[k], h5py.Dataset)]
-        assert set(names) == {k for k in a if isinstance(a[k], h5py.Dataset)}
-        for k in names:
-            assert (a[k].compression, a[k].compression_opts, a[k].shuffle) == (
-                b[k].compression,
-                b[k].compression_opts,
-                b[k].shuffle,
-            ), k
-            assert a[k].dtype == b[k].dtype and a[k].chunks == b[k].chunks, k
-            np.testing.assert_array_equal(a[k][...], b[k][...], err_msg=k)
+        for f in (a, j):
+            assert set(names) == {k for k in f if isinstance(f[k], h5py.Dataset)}
+            for k in names:
+                assert (f[k].compression, f[k].compression_opts, f[k].shuffle) == (
+                    b[k].compression,
+                    b[k].compression_opts,
+                    b[k].shuffle,
+                ), k
+                assert f[k].dtype == b[k].dtype and f[k].chunks == b[k].chunks, k
+                np.testing.assert_array_equal(f[k][...], b[k][...], err_msg=k)
         f1 = a["f1"]
         assert any(n % c for n, c in zip(f1.shape, f1.chunks, strict=True))  # an edge chunk was written
+        # the stored bytes are a standard zlib stream of the shuffled chunk, whoever wrote them
+        _, blob = f1.id.read_direct_chunk((0,) * f1.ndim)
+        raw = np.frombuffer(zlib.decompress(blob), np.uint8).reshape(f1.dtype.itemsize, -1).T.copy()
+        np.testing.assert_array_equal(raw.view(f1.dtype).reshape(f1.chunks), f1[tuple(slice(0, c) for c in f1.chunks)])
+
+
+def test_bad_deflate_backend_is_refused_before_anything_is_written(tmp_path, monkeypatch):
+    from rtobjax.sweeping import deflate
+
+    monkeypatch.setenv(deflate.ENV, "lz4")
+    spec = parse_sweep(SMALL.format(chunk=50), source="small.toml")
+    with pytest.raises(InputError, match="RTOBJAX_DEFLATE='lz4': expected isal or zlib"):
+        rtobjax.sweep(spec, tmp_path / "a.h5")
+    assert list(tmp_path.iterdir()) == []
 
 
 TIME_SWEEP = """

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import functools
 import hashlib
 import json
 import math
@@ -54,7 +55,7 @@ import re
 import shutil
 import socket
 import time
-import zlib
+from collections import deque
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
@@ -62,6 +63,7 @@ import numpy as np
 
 from rtobjax.errors import InputError
 from rtobjax.sweeping import atlas as _atlas
+from rtobjax.sweeping import deflate
 from rtobjax.sweeping.engine import chunk_points, iter_chunks, layout_for, metric_kinds, require_float32_ok
 from rtobjax.sweeping.layout import Layout, plan
 from rtobjax.sweeping.spec import SweepSpec, load_sweep
@@ -496,7 +498,7 @@ class _Files:
         res, crc = {}, 0
         for k, d in self.dtypes.items():
             b = _pread_all(self.fds[k], count * d.itemsize, start * d.itemsize, self.path / f"{k}.raw")
-            crc = zlib.crc32(b, crc)
+            crc = deflate.crc32(b, crc)
             res[k] = np.frombuffer(b, dtype=d)
         return res, crc
 
@@ -615,7 +617,7 @@ class _Journal(_Files):
         for k, d in self.dtypes.items():
             arr = np.ascontiguousarray(res[k], dtype=d)
             _pwrite_all(self.fds[k], arr, start * d.itemsize, self.path / f"{k}.raw")
-            crc = zlib.crc32(arr, crc)
+            crc = deflate.crc32(arr, crc)
         self.pending.append((c, crc))
         if time.monotonic() - self.t_flush >= FLUSH_SECONDS:
             self.flush()
@@ -834,6 +836,7 @@ def run_sweep(
             raise _busy(out, part, who)
         raise InputError(f"--output {out}: an interrupted sweep left {part}; use --resume or --force")
     require_float32_ok(spec)
+    deflate.backend()  # a bad RTOBJAX_DEFLATE fails here, before anything exists
     layout = layout_for(spec, devices)
     dtypes = spec.outputs()
     kinds = metric_kinds(spec)
@@ -1009,12 +1012,14 @@ class _Stream:
         self.tmp, self.layout, self.hdf = tmp, layout, hdf
         self.f = None
         self.ds: dict = {}
+        self.tiles = None
         self.failed = False
         self.t_write = 0.0
 
         def open_():
             self.f = _atlas.create(str(tmp), spec, layout, kinds)
             self.ds = _datasets(self.f, spec)
+            self.tiles = _TileWriter(self.ds, layout)
 
         self._try(open_)
 
@@ -1036,7 +1041,7 @@ class _Stream:
         if self.f is None:
             return
         t0 = time.perf_counter()
-        self._try(lambda: _write_tile(self.ds, self.layout, c, res))
+        self._try(lambda: self.tiles.submit(c, lambda: res))
         self.t_write += time.perf_counter() - t0
 
     def abandon(self, e: BaseException) -> None:
@@ -1050,6 +1055,9 @@ class _Stream:
             )
 
     def discard(self) -> None:
+        if self.tiles is not None:
+            self.tiles.cancel()
+            self.tiles = None
         if self.f is not None:
             _close_quietly(self.f, self.ds)
             self.f = None
@@ -1061,6 +1069,9 @@ class _Stream:
             return False
 
         def fin():
+            t0 = time.perf_counter()
+            self.tiles.drain()
+            self.t_write += time.perf_counter() - t0
             write_trajectories(self.f, spec)
             attrs["write_seconds"] = self.t_write
             for k, v in attrs.items():
@@ -1131,6 +1142,7 @@ def merge_parts(
     _check_out(out)
     if out.exists() and not force:
         raise InputError(f"--output {out}: already exists; use --force to overwrite")
+    deflate.backend()
     if not parts:
         raise InputError("merge: no parts given")
     metas = []
@@ -1238,71 +1250,66 @@ def _datasets(f, spec) -> dict:
     return {k: f[k] for k in spec.outputs()}
 
 
-_POOL: list = []
+class _TileWriter:
+    """Chunks into the metric datasets ``ds`` (``{metric: dataset}``) of an
+    atlas being written, in order, each filtered in the deflate pool
+    (:mod:`rtobjax.sweeping.deflate`) while the caller goes on: up to
+    ``depth`` chunks are in flight (two per pool thread), so compression
+    overlaps the next chunks' compute and journal writes.
 
+    Gzip + shuffle metrics are written with ``write_direct_chunk`` (HDF5's
+    own filter pass is single-threaded: most of a stability sweep's time);
+    the file is the same, read through the dataset's filters by every HDF5
+    reader (``tests/test_sweep.py`` compares every dataset with the filter
+    path). Only the calling thread touches HDF5."""
 
-def _pool():
-    """The threads that filter chunks (zlib releases the GIL): one per core."""
-    if not _POOL:
-        from concurrent.futures import ThreadPoolExecutor
+    def __init__(self, ds: dict, layout):
+        self.ds, self.layout = ds, layout
+        self.levels = {k: deflate.shuffle_deflate_level(d, layout.chunk_shape) for k, d in ds.items()}
+        self.compress = {v: deflate.compressor(v) for v in set(self.levels.values()) if v is not None}
+        self.pool = deflate.pool()
+        self.depth = 2 * deflate.workers()
+        self.pending: deque = deque()
 
-        from rtobjax.simulation.simulate import default_workers
+    def _prepare(self, c: int, load) -> tuple:
+        sl = self.layout.chunk(c)[2]
+        shape = tuple(x.stop - x.start for x in sl)
+        out = {}
+        for k, v in load().items():
+            lvl = self.levels[k]
+            out[k] = v if lvl is None else deflate.filtered_chunk(v, shape, self.layout.chunk_shape, self.compress[lvl])
+        return sl, shape, out
 
-        _POOL.append(ThreadPoolExecutor(max(1, default_workers()), thread_name_prefix="rtobjax-deflate"))
-    return _POOL[0]
+    def _put(self, fut) -> None:
+        sl, shape, out = fut.result()
+        offset = tuple(x.start for x in sl)
+        for k, v in out.items():
+            if self.levels[k] is None:
+                self.ds[k][sl] = v.reshape(shape)
+            else:
+                self.ds[k].id.write_direct_chunk(offset, v)
 
+    def submit(self, c: int, load) -> None:
+        """Queue chunk ``c``; ``load()`` (run in a pool thread) returns its
+        flat ``{metric: (count,) array}``. Writes the oldest queued chunks
+        while more than ``depth`` are in flight."""
+        self.pending.append(self.pool.submit(self._prepare, c, load))
+        while len(self.pending) > self.depth:
+            self._put(self.pending.popleft())
 
-def _deflate_level(d, chunk_shape) -> int | None:
-    """The gzip level when dataset ``d``'s filter pipeline is exactly shuffle
-    then deflate (what :mod:`rtobjax.sweeping.atlas` creates) on chunks of
-    ``chunk_shape``, so its chunks can be filtered here; else ``None``."""
-    if d.chunks != tuple(chunk_shape) or d.compression != "gzip" or not d.shuffle:
-        return None
-    if d.fletcher32 or d.scaleoffset is not None:
-        return None
-    plist = d.id.get_create_plist()
-    if plist.get_nfilters() != 2 or [plist.get_filter(i)[0] for i in range(2)] != [2, 1]:  # H5Z_FILTER_SHUFFLE, DEFLATE
-        return None
-    return int(d.compression_opts)
+    def drain(self) -> None:
+        """Write every queued chunk."""
+        while self.pending:
+            self._put(self.pending.popleft())
 
-
-def _filtered_chunk(v: np.ndarray, shape, chunk_shape, level: int) -> bytes:
-    """One chunk's bytes as HDF5's shuffle + deflate filters store them: the
-    chunk padded to ``chunk_shape`` (an edge chunk; the padding is never
-    read), its bytes shuffled (byte ``j`` of every element together, the
-    H5Z shuffle filter's transposition) and zlib-compressed (H5Z deflate is
-    zlib's ``compress2``, the same stream format)."""
-    a = v.reshape(shape)
-    if tuple(shape) != tuple(chunk_shape):
-        full = np.zeros(chunk_shape, a.dtype)
-        full[tuple(slice(0, n) for n in shape)] = a
-        a = full
-    a = np.ascontiguousarray(a)
-    raw = a.view(np.uint8).reshape(-1, a.dtype.itemsize).T.tobytes() if a.dtype.itemsize > 1 else a.tobytes()
-    return zlib.compress(raw, level)
-
-
-def _write_tile(ds, layout, c: int, flat: dict[str, np.ndarray]):
-    """Write chunk ``c``'s flat per-metric arrays into its hyperslab (one HDF5
-    chunk) of the datasets ``ds`` (``{metric: dataset}``, or the file).
-
-    Gzip-compressed metrics are filtered here, in parallel threads, and
-    written with ``write_direct_chunk`` (HDF5's own filter pass is
-    single-threaded: most of a stability sweep's time); the file is the
-    same, read through the dataset's filters by every HDF5 reader
-    (``tests/test_sweep.py`` compares every dataset with the filter path)."""
-    sl = layout.chunk(c)[2]
-    shape = tuple(x.stop - x.start for x in sl)
-    cs = layout.chunk_shape
-    levels = {k: _deflate_level(ds[k], cs) for k in flat}
-    direct = [k for k, lvl in levels.items() if lvl is not None]
-    blobs = list(_pool().map(lambda k: _filtered_chunk(flat[k], shape, cs, levels[k]), direct)) if direct else []
-    offset = tuple(x.start for x in sl)
-    for k, blob in zip(direct, blobs, strict=True):
-        ds[k].id.write_direct_chunk(offset, blob)
-    for k, v in flat.items():
-        if levels[k] is None:
-            ds[k][sl] = v.reshape(shape)
+    def cancel(self) -> None:
+        """Drop the queued chunks (an error: the file is discarded)."""
+        for f in self.pending:
+            f.cancel()
+        for f in self.pending:  # a running one still holds its arrays: let it finish
+            if not f.cancelled():
+                f.exception()
+        self.pending.clear()
 
 
 def write_atlas_from_journal(spec, layout, journals, kinds, out: Path):
@@ -1313,7 +1320,7 @@ def write_atlas_from_journal(spec, layout, journals, kinds, out: Path):
     out = Path(out)
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     t0 = time.perf_counter()
-    f = None
+    f = tiles = None
     ds: dict = {}
     err = None
     with _HDF5Errors() as hdf:
@@ -1322,11 +1329,15 @@ def write_atlas_from_journal(spec, layout, journals, kinds, out: Path):
             crcs = [j.crcs() for j in journals]
             f = _atlas.create(str(tmp), spec, layout, kinds)
             ds = _datasets(f, spec)
+            tiles = _TileWriter(ds, layout)  # chunks read, verified and filtered in threads
             for c in range(layout.n_chunks):
                 i = next(i for i, m in enumerate(masks) if m[c])
-                _write_tile(ds, layout, c, journals[i].read_chunk(c, crcs[i]))
+                tiles.submit(c, functools.partial(journals[i].read_chunk, c, crcs[i]))
                 if hdf.errors:
                     raise hdf.errors[0]
+            tiles.drain()
+            if hdf.errors:
+                raise hdf.errors[0]
             write_trajectories(f, spec)
             f.attrs["write_seconds"] = time.perf_counter() - t0
             f.flush()  # a full disk fails here, with every object still open
@@ -1337,6 +1348,8 @@ def write_atlas_from_journal(spec, layout, journals, kinds, out: Path):
                 raise hdf.errors[0]
             os.replace(tmp, out)
         except BaseException as e:
+            if tiles is not None:
+                tiles.cancel()
             if f is not None:
                 _close_quietly(f, ds)
                 f = None
