@@ -59,12 +59,18 @@ def _engine_kernel(spec, n_chunks: int = 5) -> float:
     return min(n_chunks, lay.n_chunks) * lay.kernel_size / (time.perf_counter() - t)
 
 
-def _cli_sweep(sweep_path: Path, out: Path) -> dict:
+def _cli_sweep(sweep_path: Path, out: Path, cache: Path | None = None) -> dict:
+    """One ``rtobjax sweep`` subprocess; ``cache``: its compile-cache folder
+    (``RTOBJAX_COMPILE_CACHE``; default: the user's own)."""
+    env = dict(os.environ)
+    if cache is not None:
+        env["RTOBJAX_COMPILE_CACHE"] = str(cache)
     t = time.perf_counter()
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     subprocess.run(
         [sys.executable, "-m", "rtobjax", "sweep", str(sweep_path), "-o", str(out), "--force", "--quiet"],
         check=True,
+        env=env,
     )
     wall = time.perf_counter() - t
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
@@ -76,12 +82,37 @@ def _cli_sweep(sweep_path: Path, out: Path) -> dict:
         raw = sum(f[k].size * f[k].dtype.itemsize for k in f if k not in f.attrs["dims"])
     return {
         "wall": wall,
+        # launch -> first chunk computed (start-up, parse, compile or cache
+        # load): the wall time less the loop after the first chunk; it keeps
+        # the few tenths of a second after the loop (drain, close, rename)
+        "first": wall - (loop if loop > 0 else 0.0),
         "peak_mb": max(peak, before) / 1024,
         "size_mb": out.stat().st_size / 1e6,
         "raw_mb": raw / 1e6,
         "write_s": write_s,
         "steady": steady,
     }
+
+
+def _grid_params(spec):
+    """Every point of ``spec``'s grid as flat ``(N,)`` fields of the rigid
+    loop's Params (the sweep's fixed values included), in the atlas' order."""
+    import jax.numpy as jnp
+
+    from rtobjax.loops.rigid.params import Params
+
+    grids = np.meshgrid(*(np.asarray(v, np.float64) for v in spec.axes.values()), indexing="ij")
+    vals = {k: g.reshape(-1) for k, g in zip(spec.axes, grids, strict=True)}
+    vals.update({k: v for k, v in spec.fixed.items() if k in Params._fields})
+    return Params(*(jnp.asarray(v, dtype=jnp.float64) for v in Params.preset("hard", **vals)))
+
+
+def _analyze_pps(spec) -> float:
+    """``rtobjax.analyze`` (blocked, vectorised, compiled) on every point of ``spec``, points/s."""
+    import rtobjax
+
+    p = _grid_params(spec)
+    return spec.size / best_of(lambda: jax.block_until_ready(rtobjax.analyze(p)), repeats=2)
 
 
 def _filters(path: Path) -> list[tuple[str, float, float]]:
@@ -129,18 +160,41 @@ def run(quick: bool = False) -> str:
     st_text = st_text.replace("g_d = { geomspace = [10, 10000, 100] }", "g_d = { geomspace = [10, 10000, 10] }")
     st_spec = parse_sweep(st_text, source=str(SWEEP))
     st_bare = _bare_kernel("stability", min(st_spec.chunk_size, 1 << 20))
+    st_analyze = _analyze_pps(st_spec)
     with tempfile.TemporaryDirectory(dir=os.environ.get("RTOBJAX_BENCH_DIR")) as d:
         sp = Path(d) / "stability.toml"
         sp.write_text(st_text)
-        st_res = _cli_sweep(sp, Path(d) / "atlas.h5")
+        cache = Path(d) / "compile-cache"  # empty: the first run compiles, the second loads
+        st_res = _cli_sweep(sp, Path(d) / "atlas.h5", cache)
+        warm = _cli_sweep(sp, Path(d) / "atlas.h5", cache)
         # the same with gzip on the booleans only (float metrics raw)
         sp.write_text(st_text.replace('metrics = ["stability"]', 'metrics = ["stability"]\ncompression = "bools"'))
-        bo_res = _cli_sweep(sp, Path(d) / "bools.h5")
+        bo_res = _cli_sweep(sp, Path(d) / "bools.h5", cache)
     st_pps = st_spec.size / st_res["wall"]
     bo_pps = st_spec.size / bo_res["wall"]
     n = spec.size
     pps = n / res["wall"]
+    steady_x = st_analyze / st_res["steady"]
+    e2e_x = st_analyze / st_pps
+    sooner = st_res["first"] / warm["first"]
+    yes = {True: "met", False: "**not met**"}
     lines = [
+        f"### Sweep engine targets ({'quick, ' if quick else ''}issue 16)",
+        "",
+        "command: `rtobjax bench sweep" + (" --quick" if quick else "") + "`",
+        "",
+        "| target | measured | |",
+        "|---|---|---|",
+        f"| `stability`, {st_spec.size:.0e} points, default gzip: after the first chunk within 1.5x of "
+        f"`rtobjax.analyze` on the same points | {st_res['steady'] / 1e6:.2f} vs {st_analyze / 1e6:.2f} M points/s: "
+        f"{steady_x:.2f}x | {yes[steady_x <= 1.5]} |",
+        f"| the same end to end (start-up, compile with an empty cache) within 2.5x | "
+        f"{st_pps / 1e6:.2f} M points/s ({st_res['wall']:.1f} s): {e2e_x:.2f}x | {yes[e2e_x <= 2.5]} |",
+        f"| `{group}`, {n:.0e} points: wall <= 8 s | {res['wall']:.1f} s | {yes[res['wall'] <= 8]} |",
+        f"| `{group}`, {n:.0e} points: peak RSS <= 1.5 GB | {res['peak_mb']:.0f} MB | {yes[res['peak_mb'] <= 1536]} |",
+        f"| a second identical sweep reaches its first computed chunk >= 2x sooner (compile cache) | "
+        f"{st_res['first']:.1f} s, then {warm['first']:.1f} s: {sooner:.1f}x | {yes[sooner >= 2]} |",
+        "",
         f"### Sweep engine ({'quick, ' if quick else ''}{n:.0e} points, group `{group}`, floats {spec.dtype})",
         "",
         "command: `rtobjax bench sweep" + (" --quick" if quick else "") + "`",
@@ -163,7 +217,10 @@ def run(quick: bool = False) -> str:
         "| measure | value |",
         "|---|---|",
         f"| bare `stability` kernel (vmap(analyze_point), jit, flat arrays) | {st_bare / 1e6:.2f} M points/s |",
-        f"| `rtobjax sweep` wall time | {st_res['wall']:.1f} s |",
+        f"| `rtobjax.analyze` on the same points (blocked, compiled) | {st_analyze / 1e6:.2f} M points/s |",
+        f"| `rtobjax sweep` wall time (empty compile cache) | {st_res['wall']:.1f} s |",
+        f"| `rtobjax sweep` wall time (second run: compile cache warm) | {warm['wall']:.1f} s |",
+        f"| launch -> first chunk computed: first run, second run | {st_res['first']:.1f} s, {warm['first']:.1f} s |",
         f"| `rtobjax sweep` points/s end to end | {st_pps / 1e6:.2f} M points/s ({st_bare / st_pps:.2f}x below bare) |",
         f"| `rtobjax sweep` points/s after the first chunk (compiled; incl. journal and HDF5 writes) | "
         f"{st_res['steady'] / 1e6:.2f} M points/s ({st_bare / st_res['steady']:.2f}x below bare) |",

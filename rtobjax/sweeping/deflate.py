@@ -13,12 +13,14 @@ filter path, under both compressors).
 
 The compressor is ISA-L (``isal.isal_zlib``, a project dependency where its
 wheels exist: x86-64 and ARM64) when importable, else the standard
-library's zlib. ISA-L's level 1 wrote shuffled float metrics about 13x faster
-than zlib's level 1 on this machine at a ratio within 2 % (``rtobjax bench
-sweep``); its output is an ordinary zlib stream (RFC 1950), so the files do
-not depend on which compressor wrote them. ``RTOBJAX_DEFLATE=zlib`` (or
-``isal``) forces one. CRC-32 (the journal's checksums) also comes from ISA-L
-when installed: the same polynomial and values as ``zlib.crc32``, ~6x faster.
+library's zlib. On the 2-core development machine ISA-L's level 1 deflated a
+stability atlas' shuffled chunks at 61 ns per point against zlib's 573, and
+the atlases came out 3 % (``routh``, float32) to 7 % (``stability``) larger
+(BENCHMARKS.md, "ISA-L"). Its output is an ordinary zlib stream (RFC 1950):
+the values read back do not depend on which compressor wrote them.
+``RTOBJAX_DEFLATE=zlib`` (or ``isal``) forces one. CRC-32 (the journal's
+checksums) also comes from ISA-L when installed: the same polynomial and
+values as ``zlib.crc32``, measured 6x faster.
 """
 
 from __future__ import annotations
