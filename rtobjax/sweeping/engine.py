@@ -26,8 +26,8 @@ import numpy as np
 
 from rtobjax.errors import InputError
 from rtobjax.metrics import EXTRA_PARAMS, get_group
-from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS
-from rtobjax.sweeping.layout import SIMD, Layout, plan
+from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, blocked
+from rtobjax.sweeping.layout import Layout, plan
 from rtobjax.sweeping.spec import SweepSpec
 
 __all__ = [
@@ -156,42 +156,9 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
             v = jnp.concatenate([v, jnp.broadcast_to(v[-1], (size - n_block,))])
         return v
 
-    def row_values(rows, j, lead, k0):
-        # the points of rows ``rows`` ((r,) ints) of the block seen as
-        # (prod(block[:j]), *block[j:]), each field (r, *block[j:]): a row's
-        # leading indices come from one divmod per row, the trailing axes
-        # broadcast (see _rows_blocked)
-        r = rows.shape[0]
-        shp = (r,) + block[j:]
-        idx, q = [], rows
-        for d in reversed(block[:j]):
-            q, i = jnp.divmod(q, d)
-            idx.append(i)
-        idx = idx[::-1]
-        vals = {}
-        for i, name in enumerate(names):
-            c = coords[i]
-            if i < k:
-                v = jnp.broadcast_to(c[lead[i]], shp)
-            elif i - k < j:  # a leading axis of the row view: one value per row
-                v = c[idx[i - k] + (k0 if i == k else 0)]
-                v = jnp.broadcast_to(v.reshape((r,) + (1,) * len(block[j:])), shp)
-            else:
-                if i == k:
-                    c = jax.lax.dynamic_slice(c, (k0,), (tile,))
-                e = [1] * len(shp)
-                e[i - k - j + 1] = c.shape[0]
-                v = jnp.broadcast_to(c.reshape(e), shp)
-            vals[name] = v
-        return vals
-
     # fixed values are an argument, not constants baked into the program, so
     # XLA cannot fold them into expressions differently from rtobjax.analyze
     def kernel(lead, k0, fixed_vals):
-        if cpu and sub is None:
-            fixed = {n: fixed_vals[i] for i, n in enumerate(fixed_names)}
-            out = _rows_blocked(point, block, size, row_values, (lead, k0), fixed, cdtype)
-            return {m: out[m].astype(dtypes[m]) for m in dtypes}
         values = {name: axis_values(i, lead, k0) for i, name in enumerate(names)}
         for i, n in enumerate(fixed_names):
             values[n] = jnp.broadcast_to(fixed_vals[i], (size,))
@@ -203,6 +170,12 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
             # over cache-sized sub-blocks (as rtobjax.simulate.time_metrics)
             blocks = jax.lax.map(jax.vmap(point), {n: v.reshape(size // sub, sub) for n, v in values.items()})
             out = {m: v.reshape(-1) for m, v in blocks.items()}
+        elif cpu and size > BLOCK:
+            # the report's kernels pass intermediates through memory: on a
+            # CPU, in cache-sized blocks, as rtobjax.analyze (numerics.batch.
+            # blocked; a GPU runs the whole tile at once)
+            keys = list(values)
+            out = blocked(lambda q: jax.vmap(point)(dict(zip(keys, q, strict=True))), tuple(values[n] for n in keys))
         else:
             out = jax.vmap(point)(values)
         return {m: out[m].astype(dtypes[m]) for m in dtypes}
@@ -214,65 +187,6 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
         return jitted(jnp.asarray(lead, dtype=jnp.int32), jnp.int32(t * tile), fixed_vals)
 
     return call
-
-
-def _rows_blocked(point, block, size, row_values, args, fixed, cdtype) -> dict:
-    """``point`` over every point of one tile (``block = (tile, *trailing)``,
-    row-major) on a CPU, in cache-sized sub-blocks, each field built in
-    place from the coordinates; ``{metric: (size,) array}``, padded to
-    ``size`` with the last point's results.
-
-    Two costs decide the layout. A report kernel passes intermediates
-    through memory: over a whole tile they leave the caches, so sub-blocks
-    of about :data:`~rtobjax.numerics.batch.BLOCK` points run (as
-    ``rtobjax.analyze``). And a field built as a broadcast then flattened
-    costs an integer divmod per point and axis inside every fusion that reads
-    it (measured: the Routh kernel at half speed). So a sub-block is ``r``
-    rows of the block seen as ``(prod(block[:j]), *block[j:])`` -- ``j`` the
-    first axis whose trailing product fits in a sub-block -- vmapped over its
-    dimensions: the trailing axes index by loop counters, a row's leading
-    coordinates come from one divmod per row. A ``fori_loop`` runs the
-    sub-blocks; the last is shifted back to end at the last row, overlapping
-    the one before (those points are computed twice, to the same values).
-    """
-    j = next(j for j in range(len(block) + 1) if math.prod(block[j:]) <= BLOCK)
-    n_rows, per_row = math.prod(block[:j]), math.prod(block[j:])
-    r = min(n_rows, max(1, BLOCK // per_row))
-
-    fixed = {n: v.astype(cdtype) for n, v in fixed.items()}
-    pad = -(r * per_row) % SIMD
-
-    def part(start):
-        vals = row_values(start + jnp.arange(r), j, *args)
-        # The axis fields are materialised (in cache) before they are
-        # flattened, and the fixed fields are shared scalars (vmap in_axes
-        # None), as rtobjax.analyze's flat fields: whatever the chunk size,
-        # every sub-block runs the same 1-D program, so XLA's fusion (and its
-        # FMA contraction) and the values do not depend on it.
-        vals = jax.lax.optimization_barrier({n: v.astype(cdtype) for n, v in vals.items()})
-        flat = {n: v.reshape(-1) for n, v in vals.items()}
-        if pad:  # a whole number of SIMD vectors (the last point repeated), as analyze's kernels see
-            flat = {n: jnp.concatenate([v, jnp.broadcast_to(v[-1], (pad,))]) for n, v in flat.items()}
-        res = jax.vmap(point, in_axes=({n: 0 for n in flat} | {n: None for n in fixed},))(flat | fixed)
-        return {m: v[: r * per_row].reshape(r, per_row) for m, v in res.items()}
-
-    if r == n_rows:
-        out = part(0)
-    else:
-        shape = jax.eval_shape(part, 0)
-        init = {m: jnp.empty((n_rows, per_row), s.dtype) for m, s in shape.items()}
-
-        def body(i, out):
-            start = jnp.minimum(i * r, n_rows - r)
-            res = part(start)
-            return {m: jax.lax.dynamic_update_slice_in_dim(out[m], res[m], start, 0) for m in out}
-
-        out = jax.lax.fori_loop(0, -(-n_rows // r), body, init)
-    out = {m: v.reshape(-1) for m, v in out.items()}
-    n = n_rows * per_row
-    if size > n:  # SIMD padding: the last point's results (never stored)
-        out = {m: jnp.concatenate([v, jnp.broadcast_to(v[-1], (size - n,))]) for m, v in out.items()}
-    return out
 
 
 def _lead_index(layout: Layout, c: int):
