@@ -210,7 +210,7 @@ g_r = {{ geomspace = [10, 10000, 64] }}
 def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     """Kill -9 a running sweep midway, resume it, compare with a clean run."""
     sweep = tmp_path / "k.toml"
-    sweep.write_text(KILL_SWEEP.format(n=200))  # 2*3*200 = 1200 chunks
+    sweep.write_text(KILL_SWEEP.format(n=300))  # 2*3*300 = 1800 chunks
     out = tmp_path / "k.h5"
     done = tmp_path / "k.h5.part" / "done.u8"
     proc = subprocess.Popen(
@@ -222,8 +222,11 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     n_done = 0
     while time.time() - t0 < 240:
         if done.exists():
+            # done bytes appear once per journal flush (FLUSH_SECONDS): the
+            # first right after the first (compiling) chunk, the next a second
+            # later, which a fast machine may not reach before the sweep ends
             n_done = int(np.frombuffer(done.read_bytes(), np.uint8).sum())
-            if n_done >= 50:
+            if n_done >= 1:
                 break
         if proc.poll() is not None:
             break
@@ -231,7 +234,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     assert proc.poll() is None, "sweep finished before it could be killed; make it longer"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    total = 1200
+    total = 1800
     n_done = int(np.frombuffer(done.read_bytes(), np.uint8).sum())
     assert 0 < n_done < total
     assert not out.exists()  # nothing at the final name
