@@ -111,6 +111,20 @@ def test_result_independent_of_chunk_size(chunk, group):
         np.testing.assert_array_equal(out[k], ref[k], err_msg=k)
 
 
+def test_paper_sweep_independent_of_chunk_size():
+    # A paper-sized tile (2 x 3 x 151 x 151 points, more than one 16384-point
+    # block) at two chunk sizes: every value bit-identical. A kernel that
+    # rebuilt its blocks differently passed the small sweep above and moved
+    # 5 of these points by 1 ulp (BENCHMARKS.md, "Row sub-blocks").
+    from pathlib import Path
+
+    text = (Path(__file__).parents[1] / "sweeps" / "paper_fig4_soft.toml").read_text()
+    ref = rtobjax.evaluate(parse_sweep(text, source="paper_fig4_soft.toml"))
+    out = rtobjax.evaluate(parse_sweep(text.replace("[sweep]", "[sweep]\nchunk_size = 50000", 1), source="x.toml"))
+    for k in ref:
+        np.testing.assert_array_equal(out[k], ref[k], err_msg=k)
+
+
 def test_result_independent_of_device_count(tmp_path):
     """Two forced host devices (a fresh process: XLA reads the flag at start-up)."""
     (tmp_path / "s.toml").write_text(SMALL.format(chunk=64))
