@@ -42,6 +42,12 @@ class MetricGroup:
     description: str = ""
     #: the loops this group can evaluate (empty: every loop)
     loops: tuple[str, ...] = ()
+    #: whether the sweep engine runs it on a CPU in cache-sized blocks
+    #: (numerics.batch.blocked): right for kernels that pass large
+    #: intermediates through memory (the stability report), wrong for cheap
+    #: elementwise ones, where the block loop only adds overhead (the Routh
+    #: verdicts: 30 M points/s blocked, 52 M flat, BENCHMARKS.md)
+    blocked: bool = True
 
     def supports(self, loop) -> bool:
         return not self.loops or loop.name in self.loops

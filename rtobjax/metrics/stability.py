@@ -62,4 +62,5 @@ ROUTH = MetricGroup(
     tuple(m for m in METRICS if m.name in _ROUTH_KEYS),
     _routh,
     description="Routh-Hurwitz verdicts only (no roots): the fast path for the largest sweeps",
+    blocked=False,
 )

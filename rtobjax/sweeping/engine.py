@@ -170,7 +170,7 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
             # over cache-sized sub-blocks (as rtobjax.simulate.time_metrics)
             blocks = jax.lax.map(jax.vmap(point), {n: v.reshape(size // sub, sub) for n, v in values.items()})
             out = {m: v.reshape(-1) for m, v in blocks.items()}
-        elif cpu and size > BLOCK:
+        elif cpu and size > BLOCK and any(get_group(g).blocked for g in spec.groups):
             # the report's kernels pass intermediates through memory: on a
             # CPU, in cache-sized blocks, as rtobjax.analyze (numerics.batch.
             # blocked; a GPU runs the whole tile at once)
