@@ -56,24 +56,32 @@ def blocked(block_fn, p, block: int = BLOCK):
     The kernels of the report pass intermediates to each other through
     memory; over all N points at once those arrays leave the caches
     (1e6 points: 340 ns per point on one core against 210 in 16384-point
-    blocks). A ``fori_loop`` runs the blocks (XLA still splits each kernel
+    blocks). A ``lax.scan`` runs the blocks (XLA still splits each kernel
     over the cores); the last one is shifted back to end at N, so it overlaps
     the one before instead of being padded (the overlapped points are
-    computed twice, to the same values), and no input or output is copied.
+    computed twice, to the same values), and no input is copied.
     """
     n = next(x.shape[0] for x in p if x.ndim)
     if n <= block:
         return block_fn(p)
+    n_blocks = -(-n // block)
 
     def part(x, start):
         return jax.lax.dynamic_slice_in_dim(x, start, block) if x.ndim else x
 
-    shape = jax.eval_shape(block_fn, jax.tree.map(lambda x: part(x, 0), p))
-    out = jax.tree.map(lambda s: jnp.empty((n,) + s.shape[1:], s.dtype), shape)
+    def body(_, start):
+        return None, block_fn(jax.tree.map(lambda x: part(x, start), p))
 
-    def body(i, out):
-        start = jnp.minimum(i * block, n - block)
-        r = block_fn(jax.tree.map(lambda x: part(x, start), p))
-        return jax.tree.map(lambda o, v: jax.lax.dynamic_update_slice_in_dim(o, v, start, 0), out, r)
+    # lax.scan traces block_fn once (a fori_loop writing into buffers needs
+    # their shapes first: a second trace, ~0.35 s of a stability sweep's
+    # start-up). The stacked blocks are joined after, the last one's overlap
+    # dropped: one copy of the outputs, ~1 ns per point against ~200 ns of work.
+    starts = jnp.minimum(jnp.arange(n_blocks) * block, n - block)
+    _, stacked = jax.lax.scan(body, None, starts)
+    tail = n - (n_blocks - 1) * block
 
-    return jax.lax.fori_loop(0, -(-n // block), body, out)
+    def join(s):
+        head = s[:-1].reshape((-1,) + s.shape[2:])
+        return jnp.concatenate([head, s[-1, block - tail :]])
+
+    return jax.tree.map(join, stacked)
