@@ -94,6 +94,28 @@ def _cli_sweep(sweep_path: Path, out: Path, cache: Path | None = None) -> dict:
     }
 
 
+#: a generic-path sweep (the two-inertia loop's degree-n numerics), whose
+#: start-up is mostly XLA compile: the compile cache's other case
+GENERIC_SWEEP = """
+[sweep]
+name = "bench-generic"
+loop = "two_inertia"
+metrics = ["stability"]
+[params]
+preset = "hard"
+K_p = [400, 1000]
+g_d = { geomspace = [10, 10000, 61] }
+g_r = { geomspace = [10, 10000, 61] }
+"""
+
+
+def _cold_warm(text: str, d: Path) -> tuple[dict, dict]:
+    """The sweep ``text`` run twice on one empty compile-cache folder."""
+    sp, cache = d / "cold_warm.toml", d / "cold-warm-cache"
+    sp.write_text(text)
+    return _cli_sweep(sp, d / "cold_warm.h5", cache), _cli_sweep(sp, d / "cold_warm.h5", cache)
+
+
 def _grid_params(spec):
     """Every point of ``spec``'s grid as flat ``(N,)`` fields of the rigid
     loop's Params (the sweep's fixed values included), in the atlas' order."""
@@ -170,6 +192,7 @@ def run(quick: bool = False) -> str:
         # the same with gzip on the booleans only (float metrics raw)
         sp.write_text(st_text.replace('metrics = ["stability"]', 'metrics = ["stability"]\ncompression = "bools"'))
         bo_res = _cli_sweep(sp, Path(d) / "bools.h5", cache)
+        g_cold, g_warm = _cold_warm(GENERIC_SWEEP, Path(d))
     st_pps = st_spec.size / st_res["wall"]
     bo_pps = st_spec.size / bo_res["wall"]
     n = spec.size
@@ -193,7 +216,11 @@ def run(quick: bool = False) -> str:
         f"| `{group}`, {n:.0e} points: wall <= 8 s | {res['wall']:.1f} s | {yes[res['wall'] <= 8]} |",
         f"| `{group}`, {n:.0e} points: peak RSS <= 1.5 GB | {res['peak_mb']:.0f} MB | {yes[res['peak_mb'] <= 1536]} |",
         f"| a second identical sweep reaches its first computed chunk >= 2x sooner (compile cache) | "
-        f"{st_res['first']:.1f} s, then {warm['first']:.1f} s: {sooner:.1f}x | {yes[sooner >= 2]} |",
+        f"{st_res['first']:.1f} s, then {warm['first']:.1f} s: {sooner:.1f}x (`stability`, rigid closed form) | "
+        f"{yes[sooner >= 2]} |",
+        f"| the same, a generic-path loop (`two_inertia`, 2 x 61 x 61 points) | "
+        f"{g_cold['first']:.1f} s, then {g_warm['first']:.1f} s: {g_cold['first'] / g_warm['first']:.1f}x | "
+        f"{yes[g_cold['first'] / g_warm['first'] >= 2]} |",
         "",
         f"### Sweep engine ({'quick, ' if quick else ''}{n:.0e} points, group `{group}`, floats {spec.dtype})",
         "",
