@@ -545,6 +545,7 @@ class _Journal(_Files):
     ):
         super().__init__(path, layout, dtypes)
         self.pending: list[tuple[int, int]] = []
+        self._flusher = None
         self.t_flush = time.monotonic()
         meta = {
             "version": _META_VERSION,
@@ -620,22 +621,39 @@ class _Journal(_Files):
             crc = deflate.crc32(arr, crc)
         self.pending.append((c, crc))
         if time.monotonic() - self.t_flush >= FLUSH_SECONDS:
-            self.flush()
+            self.flush(wait=False)
 
-    def flush(self):
-        """Sync the data written, then set the CRCs and done bytes of its chunks."""
-        if not self.pending:
-            return
-        # dropped first: after a failed sync the kernel may have discarded the
-        # pages, and a second sync would succeed with the data lost
-        pending, self.pending = self.pending, []
+    def flush(self, wait: bool = True):
+        """Sync the data written, then set the CRCs and done bytes of its
+        chunks. ``wait=False`` (the periodic flush of :meth:`write`) does it
+        in a pool thread, so the sweep goes on while the disk catches up
+        (1e8-point routh sweep, six interleaved pairs: median 7.8 s against
+        8.6 s; BENCHMARKS.md); its error is raised by the next flush or by
+        :meth:`close`. One flush runs at a time, in order."""
+        self._join()
+        if self.pending:
+            # dropped first: after a failed sync the kernel may have discarded
+            # the pages, and a second sync would succeed with the data lost
+            pending, self.pending = self.pending, []
+            if wait:
+                self._mark(pending)
+            else:
+                self._flusher = deflate.pool().submit(self._mark, pending)
+        self.t_flush = time.monotonic()
+
+    def _mark(self, pending) -> None:
         for k, fd in self.fds.items():
             _sync(fd, self.path / f"{k}.raw")
         for c, crc in pending:
             _pwrite_all(self.crc_fd, np.array([crc], dtype="<u4"), 4 * c, self.path / "crc.u32")
         for c, _ in pending:
             _pwrite_all(self.done_fd, b"\x01", c, self.path / "done.u8")  # only after the data and its CRC
-        self.t_flush = time.monotonic()
+
+    def _join(self) -> None:
+        """Wait for the background flush; raise its error."""
+        fut, self._flusher = self._flusher, None
+        if fut is not None:
+            fut.result()
 
     def undo(self, chunks) -> None:
         """Clear the done bytes of ``chunks`` (failed verification)."""
@@ -647,7 +665,13 @@ class _Journal(_Files):
             if flush and self.done_fd is not None:
                 self.flush()
         finally:
-            super().close()
+            try:
+                self._join()  # never close the files under a running flush
+            except InputError:
+                if flush:
+                    raise
+            finally:
+                super().close()
 
 
 def journal_status(p: Path, verify: bool = False) -> dict | None:
