@@ -110,10 +110,13 @@ g_r = { geomspace = [10, 10000, 61] }
 
 
 def _cold_warm(text: str, d: Path) -> tuple[dict, dict]:
-    """The sweep ``text`` run twice on one empty compile-cache folder."""
-    sp, cache = d / "cold_warm.toml", d / "cold-warm-cache"
+    """The sweep ``text`` run twice in the new folder ``d``, on one
+    compile-cache folder that is empty before the first run (the first run
+    compiles, the second loads); the cache is ``d / "cache"``."""
+    d.mkdir()
+    sp = d / "sweep.toml"
     sp.write_text(text)
-    return _cli_sweep(sp, d / "cold_warm.h5", cache), _cli_sweep(sp, d / "cold_warm.h5", cache)
+    return _cli_sweep(sp, d / "atlas.h5", d / "cache"), _cli_sweep(sp, d / "atlas.h5", d / "cache")
 
 
 def _grid_params(spec):
@@ -184,15 +187,12 @@ def run(quick: bool = False) -> str:
     st_bare = _bare_kernel("stability", min(st_spec.chunk_size, 1 << 20))
     st_analyze = _analyze_pps(st_spec)
     with tempfile.TemporaryDirectory(dir=os.environ.get("RTOBJAX_BENCH_DIR")) as d:
-        sp = Path(d) / "stability.toml"
-        sp.write_text(st_text)
-        cache = Path(d) / "compile-cache"  # empty: the first run compiles, the second loads
-        st_res = _cli_sweep(sp, Path(d) / "atlas.h5", cache)
-        warm = _cli_sweep(sp, Path(d) / "atlas.h5", cache)
-        # the same with gzip on the booleans only (float metrics raw)
+        st_res, warm = _cold_warm(st_text, Path(d) / "stability")
+        # the same with gzip on the booleans only (float metrics raw), warm cache
+        sp = Path(d) / "bools.toml"
         sp.write_text(st_text.replace('metrics = ["stability"]', 'metrics = ["stability"]\ncompression = "bools"'))
-        bo_res = _cli_sweep(sp, Path(d) / "bools.h5", cache)
-        g_cold, g_warm = _cold_warm(GENERIC_SWEEP, Path(d))
+        bo_res = _cli_sweep(sp, Path(d) / "bools.h5", Path(d) / "stability" / "cache")
+        g_cold, g_warm = _cold_warm(GENERIC_SWEEP, Path(d) / "generic")
     st_pps = st_spec.size / st_res["wall"]
     bo_pps = st_spec.size / bo_res["wall"]
     n = spec.size

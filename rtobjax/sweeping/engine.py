@@ -140,6 +140,10 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
         sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("points"))
 
     cpu = sharding is None and devices[0].platform == "cpu"
+    # the report's kernels pass intermediates through memory: on a CPU, in
+    # cache-sized blocks, as rtobjax.analyze (numerics.batch.blocked; a GPU
+    # runs the whole tile at once); cheap elementwise groups run flat
+    in_blocks = cpu and size > BLOCK and any(get_group(g).blocked for g in spec.groups)
 
     def axis_values(i, lead, k0):
         c = coords[i]
@@ -170,10 +174,7 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
             # over cache-sized sub-blocks (as rtobjax.simulate.time_metrics)
             blocks = jax.lax.map(jax.vmap(point), {n: v.reshape(size // sub, sub) for n, v in values.items()})
             out = {m: v.reshape(-1) for m, v in blocks.items()}
-        elif cpu and size > BLOCK and any(get_group(g).blocked for g in spec.groups):
-            # the report's kernels pass intermediates through memory: on a
-            # CPU, in cache-sized blocks, as rtobjax.analyze (numerics.batch.
-            # blocked; a GPU runs the whole tile at once)
+        elif in_blocks:
             keys = list(values)
             out = blocked(lambda q: jax.vmap(point)(dict(zip(keys, q, strict=True))), tuple(values[n] for n in keys))
         else:
