@@ -75,7 +75,8 @@ def blocked(block_fn, p, block: int = BLOCK):
     # lax.scan traces block_fn once (a fori_loop writing into buffers needs
     # their shapes first: a second trace, ~0.35 s of a stability sweep's
     # start-up). The stacked blocks are joined after, the last one's overlap
-    # dropped: one copy of the outputs, ~1 ns per point against ~200 ns of work.
+    # dropped: one copy of the outputs (the 1e7-point stability sweep's
+    # steady state was not slower for it, BENCHMARKS.md).
     starts = jnp.minimum(jnp.arange(n_blocks) * block, n - block)
     _, stacked = jax.lax.scan(body, None, starts)
     tail = n - (n_blocks - 1) * block
