@@ -8,6 +8,7 @@ from the group modules: a new group is one module plus one line below.
 from __future__ import annotations
 
 from rtobjax.errors import InputError
+from rtobjax.metrics.frequency import FREQUENCY
 from rtobjax.metrics.groups import MetricGroup
 from rtobjax.metrics.registry import Metric, Registry
 from rtobjax.metrics.stability import ROUTH, STABILITY
@@ -16,7 +17,7 @@ from rtobjax.metrics.time import DIGITAL, TIME, TIME_DIGITAL
 __all__ = ["GROUPS", "METRICS", "EXTRA_PARAMS", "EXTRA_MEANINGS", "Metric", "MetricGroup", "Registry", "get_group"]
 
 #: name -> group, in the order ``rtobjax sweep --help`` lists them
-GROUPS: dict[str, MetricGroup] = {g.name: g for g in (STABILITY, ROUTH, TIME, TIME_DIGITAL, DIGITAL)}
+GROUPS: dict[str, MetricGroup] = {g.name: g for g in (STABILITY, ROUTH, FREQUENCY, TIME, TIME_DIGITAL, DIGITAL)}
 
 #: every metric of every group
 METRICS = Registry(m for g in GROUPS.values() for m in g.metrics)

@@ -105,8 +105,18 @@ from .bits import layout as _layout
 from .bits import pow2 as _pow2
 from .fusion import fused
 from .polynomial import routh_stable
+from .xpoly import conv, even_odd, polyval_d
 
-__all__ = ["GainLimits", "ITERATIONS", "damping_and_frequency", "max_stable_gain", "roots", "spectral_abscissa"]
+__all__ = [
+    "GainLimits",
+    "ITERATIONS",
+    "damping_and_frequency",
+    "jw_crossing_poly",
+    "jw_crossings",
+    "max_stable_gain",
+    "roots",
+    "spectral_abscissa",
+]
 
 #: Aberth sweeps per degree (see the module docstring, step 4).
 ITERATIONS = {1: 4, 2: 10, 3: 12, 4: 14, 5: 14, 6: 14, 7: 16, 8: 16, 9: 18, 10: 18, 11: 20, 12: 20}
@@ -511,21 +521,57 @@ def _div(a, b):
     return jnp.where(ok, a / jnp.where(ok, b, 1), 0)
 
 
-def _poly_d(cs, x):
-    """Value and derivative at real ``x`` of the ascending real polynomial ``cs``."""
-    v, d = cs[-1] + 0 * x, 0 * x
-    for c in cs[-2::-1]:
-        d, v = d * x + v, v * x + c
-    return v, d
+def jw_crossing_poly(p, q):
+    """``R(x) = O_p E_q - E_p O_q`` of :func:`jw_crossings` as an ascending
+    list of n - 1 + 1 coefficients (``p``, ``q``: (n+1,) descending, n >= 2)."""
+    (pe, po), (qe, qo) = even_odd(p), even_odd(q)
+    return _crossing_poly(pe, po, qe, qo, p.dtype)
 
 
-def _conv(a, b):
-    """Product of two polynomials given as lists of coefficients."""
-    out = [0.0] * (len(a) + len(b) - 1)
-    for i, u in enumerate(a):
-        for j, v in enumerate(b):
-            out[i + j] = out[i + j] + u * v
-    return out
+def _crossing_poly(pe, po, qe, qo, dt):
+    return _fused([jnp.asarray(a - b, dt) for a, b in zip(conv(po, qe), conv(pe, qo))])
+
+
+def jw_crossings(p, q, r_roots=None):
+    """Where ``c(K) = p + K q`` has a root on the positive imaginary axis
+    (``p``, ``q``: (n+1,) real, descending, n >= 2, one dtype): three lists of
+    n - 1 scalars ``(x, K, ok)``, ``c(j sqrt(x), K) = 0`` where ``ok``.
+
+    With ``E``, ``O`` the even and odd parts in ``x = w^2``, ``E_p + K E_q = 0
+    = O_p + K O_q``; eliminating ``K`` leaves ``R(x) = O_p E_q - E_p O_q``
+    (:func:`jw_crossing_poly`, degree <= n - 1; ``w R(w^2) = Im(P conj Q)``),
+    whose positive real roots (``|Im x| <= 0.25 Re x`` accepted, see
+    :func:`max_stable_gain`) give ``K = -Re(P conj Q) / |Q|^2``, polished by
+    two Newton steps on the two equations (a step longer than ``x/2`` is not
+    taken). ``K`` may be of either sign; where ``ok`` is false ``x`` is 1 and
+    ``K`` meaningless. ``r_roots``: ``(re, im)`` of ``R`` if the caller has
+    solved it (with other polynomials, in one batch), at least n - 1 of them
+    (extra roots must be non-finite). For a loop ``L = K q / p`` these are its
+    phase crossings: ``L(jw) = -K / K_i`` is real there (a phase crossover at
+    -180 deg where ``K_i > 0``)."""
+    (pe, po), (qe, qo) = even_odd(p), even_odd(q)
+    if r_roots is None:
+        r = _crossing_poly(pe, po, qe, qo, p.dtype)
+        r_roots = _point_cv(lax.stop_gradient(jnp.stack(r[::-1])))
+    xr, xi = r_roots
+    xs, ks, oks = [], [], []
+    for k in range(xr.shape[-1]):
+        x = xr[k]
+        ok = (x > 0) & (jnp.abs(xi[k]) <= _REAL_TOL * x) & jnp.isfinite(x)
+        x = jnp.where(ok, x, 1)
+        vpe, vqe, vpo, vqo = (polyval_d(cs, x)[0] for cs in (pe, qe, po, qo))
+        kk = -_div(vpe * vqe + x * vpo * vqo, vqe * vqe + x * vqo * vqo)
+        for _ in range(2):  # Newton on (x, K); a step longer than x/2 is not taken
+            (vpe, dpe), (vqe, dqe), (vpo, dpo), (vqo, dqo) = (polyval_d(cs, x) for cs in (pe, qe, po, qo))
+            g1, g2, j11, j21 = vpe + kk * vqe, vpo + kk * vqo, dpe + kk * dqe, dpo + kk * dqo
+            det = j11 * vqo - vqe * j21
+            dx, dk = _div(g1 * vqo - g2 * vqe, det), _div(j11 * g2 - j21 * g1, det)
+            take = (jnp.abs(dx) <= 0.5 * x) & jnp.isfinite(dk)
+            x, kk = jnp.where(take, x - dx, x), jnp.where(take, kk - dk, kk)
+        xs.append(x)
+        ks.append(kk)
+        oks.append(ok)
+    return xs, ks, oks
 
 
 def max_stable_gain(p, q) -> GainLimits:
@@ -554,34 +600,15 @@ def max_stable_gain(p, q) -> GainLimits:
     dt = jnp.result_type(p, q)
     p, q = p.astype(dt), q.astype(dt)
     n = p.shape[-1] - 1
-    pe = [(-1) ** i * p[n - 2 * i] for i in range(n // 2 + 1)]
-    po = [(-1) ** i * p[n - 2 * i - 1] for i in range((n + 1) // 2)]
-    qe = [(-1) ** i * q[n - 2 * i] for i in range(n // 2 + 1)]
-    qo = [(-1) ** i * q[n - 2 * i - 1] for i in range((n + 1) // 2)]
     inf = jnp.asarray(jnp.inf, dt)
     cand = []
     # (a), (b): leading / constant coefficient through zero
     for k in (0, n):
         kk = _div(-p[k], q[k])
         cand.append(jnp.where((q[k] != 0) & (kk > 0) & jnp.isfinite(kk), kk, inf))
-    # (c): c(jw, K) = 0, w > 0: E_p + K E_q = 0 = O_p + K O_q in x = w^2; K eliminated,
-    # R(x) = O_p E_q - E_p O_q (degree <= n - 1)
+    # (c): c(jw, K) = 0, w > 0
     if n >= 2:
-        r = _fused([jnp.asarray(a - b, dt) for a, b in zip(_conv(po, qe), _conv(pe, qo))])
-        xr, xi = _point_cv(lax.stop_gradient(jnp.stack(r[::-1])))
-        for k in range(n - 1):
-            x = xr[k]
-            ok = (x > 0) & (jnp.abs(xi[k]) <= _REAL_TOL * x) & jnp.isfinite(x)
-            x = jnp.where(ok, x, 1)
-            vpe, vqe, vpo, vqo = (_poly_d(cs, x)[0] for cs in (pe, qe, po, qo))
-            kk = -_div(vpe * vqe + x * vpo * vqo, vqe * vqe + x * vqo * vqo)
-            for _ in range(2):  # Newton on (x, K); a step longer than x/2 is not taken
-                (vpe, dpe), (vqe, dqe), (vpo, dpo), (vqo, dqo) = (_poly_d(cs, x) for cs in (pe, qe, po, qo))
-                g1, g2, j11, j21 = vpe + kk * vqe, vpo + kk * vqo, dpe + kk * dqe, dpo + kk * dqo
-                det = j11 * vqo - vqe * j21
-                dx, dk = _div(g1 * vqo - g2 * vqe, det), _div(j11 * g2 - j21 * g1, det)
-                take = (jnp.abs(dx) <= 0.5 * x) & jnp.isfinite(dk)
-                x, kk = jnp.where(take, x - dx, x), jnp.where(take, kk - dk, kk)
+        for _x, kk, ok in zip(*jw_crossings(p, q)):
             cand.append(jnp.where(ok & (kk > 0) & jnp.isfinite(kk), kk, inf))
     # sort the breakpoints (ascending), then one Routh test per interval
     m = len(cand)

@@ -1,0 +1,326 @@
+"""Frequency-response measures of rational transfer functions, exact up to
+root finding: bandwidth, peak gain, gain/phase/delay margins and the
+sensitivity peak, for ONE point (vmap for a batch). Pure jnp.
+
+Every quantity is a condition on the imaginary axis, and with ``x = w^2``
+(:mod:`rtobjax.numerics.xpoly`) each is a real polynomial equation in ``x``
+solved by the Aberth root finder (:func:`rtobjax.numerics.polyroots.roots`),
+never a frequency grid that could step over a narrow peak:
+
+- ``|T|`` crosses a level ``h``: ``|N|^2 - h^2 |D|^2 = 0`` (degree n);
+- ``|T|`` is stationary (its peak): ``A' B - A B' = 0`` with ``A = |N|^2``,
+  ``B = |D|^2`` (degree 2n - 1);
+- ``L = K Q / P`` has phase -180 deg: the roots of ``R`` of
+  :func:`~rtobjax.numerics.polyroots.jw_crossings` (degree n - 1);
+- ``|L| = 1``: ``K^2 |Q|^2 - |P|^2 = 0`` (degree n).
+
+Level crossings take the roots with ``|Im x| <= REAL_TOL Re x``, polish each
+by two Newton steps and keep it only when the condition's residual is
+within ``RESIDUAL_RTOL`` of its rounding scale (a near-real complex pair, a
+near-tangency of ``|T|`` to the level, is then not a crossing). Maxima
+evaluate the function at the real part of EVERY root with ``Re x > 0`` and
+at ``x = 0`` and ``x -> inf``: a value at a spurious point is still a value of
+the function on the axis, never above its maximum, so no tolerance decides
+a maximum. Values on the axis are formed from the even and odd parts
+(``|c(jw)|^2 = E^2 + x O^2``), not from the expanded squares.
+
+The conditions of a point are solved in two batched root-finder calls,
+crossings and stationary points, each padded with leading zeros (exact
+roots at infinity) to its group's degree: two compiled solvers, not seven.
+
+Scaling: ``s = sigma t`` with ``sigma`` the power of two nearest the
+geometric-mean pole modulus ``|D_n / D_0|^(1/n)`` (exact), so the squared
+polynomials of loops whose coefficients span 20 decades stay far from
+overflow; frequencies are scaled back by ``sigma``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from .bits import pow2
+from .polyroots import jw_crossing_poly, jw_crossings, roots
+from .xpoly import conv, deriv, even_odd, mag2, mag2_at, polyval_d, sub, trim
+
+__all__ = ["Response", "Margins", "REAL_TOL", "RESIDUAL_RTOL", "scale_of", "rescale", "response", "margins", "measures"]
+
+#: the bandwidth's level, squared: |T| falls 3 dB below |T(0)| (10^(-3/20), as
+#: python-control's ``bandwidth``; half power, 1/sqrt(2), is -3.0103 dB)
+DROP2 = 10.0 ** (-3.0 / 10.0)
+#: |Im x| / Re x up to which a root of a crossing condition is a candidate
+REAL_TOL = 1e-4
+#: leading coefficients of a condition below this share of its largest one
+#: (after the scaling below) are rounding of exact zeros: set to 0
+TRIM_RTOL = 1e-12
+#: a polished crossing is kept when |g(x)| <= RESIDUAL_RTOL * sum |g_i| x^i
+RESIDUAL_RTOL = 1e-8
+
+
+class Response(NamedTuple):
+    """Of ``T = N / D``: ``bandwidth`` [rad/s] the least ``w > 0`` with
+    ``|T(jw)| = 10^(-3/20) |T(0)|`` (inf if ``|T|`` never falls that low, NaN
+    if ``T(0)`` is 0 or infinite); ``peak`` ``max_w |T(jw)|`` (a ratio) and
+    ``peak_frequency`` [rad/s] where it is reached (0: at DC, inf: as w -> inf)."""
+
+    bandwidth: jnp.ndarray
+    peak: jnp.ndarray
+    peak_frequency: jnp.ndarray
+
+
+class Margins(NamedTuple):
+    """Of the loop ``L = K Q / P`` (closed loop ``P + K Q``):
+
+    - ``gain_margin``: the least factor ``k > 1`` for which ``P + k K Q`` has
+      a root on the imaginary axis, ``1 / |L(jw)|`` at a phase crossover
+      (``L(jw) < 0``; w = 0 and w = inf included); inf if none;
+      ``phase_crossover_frequency`` [rad/s] (NaN if none);
+    - ``phase_margin`` [deg]: ``(arg L(jw) mod 360) - 180`` at the gain
+      crossover (``|L(jw)| = 1``) where it is smallest in magnitude (inf if
+      none); ``gain_crossover_frequency`` [rad/s] (NaN if none);
+    - ``delay_margin`` [s]: the least delay ``tau`` with ``L(jw) e^{-jw tau}
+      = -1`` at some gain crossover, ``min_i ((PM_i mod 360) pi/180) / w_i``;
+    - ``sensitivity_peak``: ``max_w |1 / (1 + L(jw))| = max |P / (P + K Q)|``,
+      ``sensitivity_peak_frequency`` [rad/s]."""
+
+    gain_margin: jnp.ndarray
+    phase_crossover_frequency: jnp.ndarray
+    phase_margin: jnp.ndarray
+    gain_crossover_frequency: jnp.ndarray
+    delay_margin: jnp.ndarray
+    sensitivity_peak: jnp.ndarray
+    sensitivity_peak_frequency: jnp.ndarray
+
+
+def scale_of(d):
+    """The exponent ``e`` of ``sigma = 2^e``, the power of two nearest
+    ``|d_n / d_0|^(1/n)`` (``d`` (n+1,) descending); 0 where that is not
+    finite and positive (a root at 0, a degree drop)."""
+    n = d.shape[-1] - 1
+    ratio = jnp.abs(d[n] / jnp.where(d[0] != 0, d[0], 1.0))
+    ok = jnp.isfinite(ratio) & (ratio > 0) & (d[0] != 0)
+    e = jnp.round(jnp.log2(jnp.where(ok, ratio, 1.0)) / n)
+    return jnp.where(ok, e, 0.0).astype(jnp.int32)
+
+
+def rescale(c, e):
+    """Coefficients of ``c(2^e t)`` in ``t`` (``c`` descending): exact."""
+    n = c.shape[-1] - 1
+    return jnp.stack([c[k] * pow2((n - k) * e, c.dtype) for k in range(n + 1)])
+
+
+def _stationary(num, den):
+    """``A' B - A B'`` (ascending) for ``A = |num|^2``, ``B = |den|^2``; its top
+    term ``(deg A - deg B) a_top b_top x^(2n-1)`` is exactly 0 (equal lengths)."""
+    a, b = mag2(num), mag2(den)
+    return trim(sub(conv(deriv(a), b), conv(a, deriv(b)))[:-1], TRIM_RTOL)
+
+
+def _max_ratio(num, den, lim, found, h):
+    """``(max f, argmax x)`` of ``f(x) = |num(jw)|^2 / |den(jw)|^2`` over
+    ``x = w^2 >= 0``, with ``lim`` the value as ``x -> inf``: f at ``x = 0``,
+    at the stationary points ``found`` (``(x, ok)`` lists, roots of ``h``) and
+    ``lim``. Each stationary point is first polished by two Newton steps on
+    ``A' B - A B'`` formed from the even and odd parts (its derivative from
+    ``h``), a step kept only where it raises ``f``: near a sharp resonance
+    the roots of ``h`` cluster and lose digits, and ``f`` there is steep."""
+    dh = deriv(h)
+
+    def f_at(x):
+        a, da = mag2_at(num, x)
+        b, db = mag2_at(den, x)
+        return a / b, da * b - a * db
+
+    best = f_at(0.0 * num[0])[0]
+    best = jnp.where(jnp.isfinite(best), best, -jnp.inf)
+    arg = jnp.zeros_like(best)
+    for x, ok in zip(*found):
+        f, g = f_at(x)
+        for _ in range(2):
+            slope = polyval_d(dh, x)[0]
+            x1 = x - g / jnp.where(slope != 0, slope, 1.0)
+            f1, g1 = f_at(x1)
+            take = (slope != 0) & (x1 > 0) & jnp.isfinite(f1) & (f1 >= f)
+            x, f, g = jnp.where(take, x1, x), jnp.where(take, f1, f), jnp.where(take, g1, g)
+        better = ok & jnp.isfinite(f) & (f > best)
+        best, arg = jnp.where(better, f, best), jnp.where(better, x, arg)
+    better = jnp.isfinite(lim) & (lim > best)
+    return jnp.where(better, lim, best), jnp.where(better, jnp.inf, arg)
+
+
+def _crossings(terms, found):
+    """Polish candidate roots ``found`` (``(x, ok)`` lists) of ``g(x) = sum_i
+    t_i |c_i(jw)|^2`` (``terms``: ``(t_i, c_i)``) by two Newton steps and keep
+    those whose residual is below ``RESIDUAL_RTOL`` of ``sum |t_i| |c_i|^2``."""
+
+    def g(x):
+        v = dv = scale = 0.0
+        for t, c in terms:
+            m, dm = mag2_at(c, x)
+            v, dv, scale = v + t * m, dv + t * dm, scale + jnp.abs(t) * m
+        return v, dv, scale
+
+    out, kept = [], []
+    for x, ok in zip(*found):
+        for _ in range(2):
+            v, dv, _s = g(x)
+            dx = v / jnp.where(dv != 0, dv, 1.0)
+            take = (dv != 0) & jnp.isfinite(dx) & (jnp.abs(dx) <= 0.5 * x)
+            x = jnp.where(take, x - dx, x)
+        v, _d, scale = g(x)
+        out.append(x)
+        kept.append(ok & (jnp.abs(v) <= RESIDUAL_RTOL * scale))
+    return out, kept
+
+
+def _solve_all(polys):
+    """Roots ``(re, im)`` of every ascending list in ``polys``: the short ones
+    (degree up to the shortest's + 1: the crossings, degree n - 1 and n) and
+    the long ones (the stationary points, degree 2n - 2) each padded with
+    leading zeros to their group's largest degree and solved in one batched
+    call (two solver instances: one would compile faster but run the
+    crossings at twice their degree)."""
+    cut = min(len(a) for a in polys) + 1
+    out = [None] * len(polys)
+    for group in ([i for i, a in enumerate(polys) if len(a) <= cut], [i for i, a in enumerate(polys) if len(a) > cut]):
+        if not group:
+            continue
+        m = max(len(polys[i]) for i in group)
+        rows = [
+            jnp.stack([jnp.asarray(v) for v in ([0.0 * polys[i][0]] * (m - len(polys[i])) + list(polys[i]))][::-1])
+            for i in group
+        ]
+        re, im = jax.vmap(roots)(lax.stop_gradient(jnp.stack(rows)))
+        for j, i in enumerate(group):
+            out[i] = (re[j], im[j])
+    return out
+
+
+def _real_positive(r, real_tol=None):
+    """``(x, ok)`` lists from roots ``r = (re, im)``: ``Re x > 0`` and finite,
+    and ``|Im x| <= real_tol Re x`` unless ``real_tol`` is None (maxima, where
+    every real part is a point of the axis; see the module docstring)."""
+    re, im = r
+    xs, oks = [], []
+    for k in range(re.shape[-1]):
+        ok = (re[k] > 0) & jnp.isfinite(re[k])
+        if real_tol is not None:
+            ok = ok & (jnp.abs(im[k]) <= real_tol * re[k])
+        xs.append(jnp.where(ok, re[k], 1.0))
+        oks.append(ok)
+    return xs, oks
+
+
+class _Resp(NamedTuple):
+    N: jnp.ndarray
+    D: jnp.ndarray
+    t0: jnp.ndarray
+    h2: jnp.ndarray
+    stat: list
+
+
+def _response_polys(num, den, e):
+    N, D = rescale(num, e), rescale(den, e)
+    n = den.shape[-1] - 1
+    t0 = N[n] / D[n]
+    h2 = DROP2 * t0 * t0
+    level = trim(sub(mag2(N), mag2(D), h2), TRIM_RTOL)
+    stat = _stationary(N, D)
+    return _Resp(N, D, t0, h2, stat), [level, stat]
+
+
+def _response_finish(r: _Resp, sigma, level_roots, stat_roots) -> Response:
+    xs, oks = _crossings([(1.0, r.N), (-r.h2, r.D)], _real_positive(level_roots, REAL_TOL))
+    xb = jnp.asarray(jnp.inf, r.D.dtype)
+    for x, ok in zip(xs, oks):
+        xb = jnp.where(ok & (x < xb), x, xb)
+    defined = jnp.isfinite(r.t0) & (r.t0 != 0)
+    bw = jnp.where(defined, jnp.sqrt(xb) * sigma, jnp.nan)
+    peak2, xp = _max_ratio(r.N, r.D, (r.N[0] / r.D[0]) ** 2, _real_positive(stat_roots), r.stat)
+    return Response(bw, jnp.sqrt(peak2), jnp.sqrt(xp) * sigma)
+
+
+def _margin_polys(p, q, k, e):
+    P, Q = rescale(p, e), rescale(q, e)
+    gain = trim(sub(mag2(Q), mag2(P), 1.0 / (k * k)), TRIM_RTOL)
+    return (P, Q), [jw_crossing_poly(P, Q), gain, _stationary(P, P + k * Q)]
+
+
+def _margin_finish(P, Q, k, sigma, r_roots, gain_roots, stat_roots, stat) -> Margins:
+    n = P.shape[-1] - 1
+    dt = P.dtype
+    inf = jnp.asarray(jnp.inf, dt)
+    # phase crossovers: K_i > 0 at which P + K_i Q has a root j w_i; factor K_i / k
+    gm, xpc = inf, jnp.asarray(jnp.nan, dt)
+    # w = 0 and w = inf: the constant or the leading coefficient through zero
+    ends = [(-P[i] / jnp.where(Q[i] != 0, Q[i], 1.0), Q[i] != 0, x) for i, x in ((n, 0.0), (0, jnp.inf))]
+    (pe, po), (qe, qo) = even_odd(P), even_odd(Q)
+    found = []
+    for x, kk, ok in zip(*jw_crossings(P, Q, r_roots)):
+        # jw_crossings admits near-real roots generously (right for the gain
+        # limit's intervals, wrong here): keep a crossing only where
+        # P(jw) + K_i Q(jw) = 0 holds to RESIDUAL_RTOL
+        vpe, vpo, vqe, vqo = (polyval_d(cs, x)[0] for cs in (pe, po, qe, qo))
+        res = jnp.abs(vpe + kk * vqe) + jnp.abs(vpo + kk * vqo)
+        scale = jnp.abs(vpe) + jnp.abs(kk * vqe) + jnp.abs(vpo) + jnp.abs(kk * vqo)
+        found.append((kk, ok & (res <= RESIDUAL_RTOL * scale), x))
+    for kk, ok, x in ends + found:
+        f = kk / k
+        better = ok & jnp.isfinite(f) & (f > 1) & (f < gm)
+        gm, xpc = jnp.where(better, f, gm), jnp.where(better, x, xpc)
+    # gain crossovers |k Q| = |P|
+    xs, oks = _crossings([(k * k, Q), (-1.0, P)], _real_positive(gain_roots, REAL_TOL))
+    pm, xgc, dm = inf, jnp.asarray(jnp.nan, dt), inf
+    for x, ok in zip(xs, oks):
+        w = jnp.sqrt(x)
+        vpe, vpo, vqe, vqo = (polyval_d(cs, x)[0] for cs in (pe, po, qe, qo))
+        # arg L = arg(Q conj P), Q(jw) = qe + j w qo
+        re = vqe * vpe + x * vqo * vpo
+        im = w * (vqo * vpe - vqe * vpo)
+        pm_i = jnp.remainder(jnp.degrees(jnp.arctan2(im, re)), 360.0) - 180.0
+        dm_i = jnp.radians(jnp.remainder(pm_i, 360.0)) / (w * sigma)
+        better = ok & (jnp.abs(pm_i) < jnp.abs(pm))
+        pm, xgc = jnp.where(better, pm_i, pm), jnp.where(better, x, xgc)
+        dm = jnp.where(ok & (dm_i < dm), dm_i, dm)
+    c = P + k * Q
+    ms2, xms = _max_ratio(P, c, (P[0] / c[0]) ** 2, _real_positive(stat_roots), stat)
+    return Margins(gm, jnp.sqrt(xpc) * sigma, pm, jnp.sqrt(xgc) * sigma, dm, jnp.sqrt(ms2), jnp.sqrt(xms) * sigma)
+
+
+def response(num, den) -> Response:
+    """:class:`Response` of ``T = num / den`` (``num``, ``den``: (n+1,)
+    descending, same length, ``den[0] != 0``). Method: module docstring."""
+    e = scale_of(den)
+    r, polys = _response_polys(num, den, e)
+    return _response_finish(r, pow2(e, den.dtype), *_solve_all(polys))
+
+
+def margins(p, q, k) -> Margins:
+    """:class:`Margins` of ``L = k q / p`` (``p``, ``q``: (n+1,) descending,
+    n >= 2, ``p[0] != 0``; ``k > 0`` scalar). Method: module docstring; the
+    phase crossovers are :func:`~rtobjax.numerics.polyroots.jw_crossings` of
+    ``(p, q)``, so ``k * gain_margin`` is a breakpoint of
+    :func:`~rtobjax.numerics.polyroots.max_stable_gain`."""
+    e = scale_of(p + k * q)
+    (P, Q), polys = _margin_polys(p, q, k, e)
+    return _margin_finish(P, Q, k, pow2(e, p.dtype), *_solve_all(polys), polys[2])
+
+
+def measures(nums, den, p, q, k) -> tuple[tuple[Response, ...], Margins]:
+    """:func:`response` of ``num / den`` for each of ``nums`` and
+    :func:`margins` of ``(p, q, k)`` with one batched root solve (``den`` a
+    positive multiple of ``p + k q``)."""
+    e = scale_of(den)
+    sigma = pow2(e, den.dtype)
+    resp, polys = [], []
+    for num in nums:
+        r, ps = _response_polys(num, den, e)
+        resp.append(r)
+        polys += ps
+    (P, Q), ps = _margin_polys(p, q, k, e)
+    sol = _solve_all(polys + ps)
+    out = tuple(_response_finish(r, sigma, *sol[2 * i : 2 * i + 2]) for i, r in enumerate(resp))
+    return out, _margin_finish(P, Q, k, sigma, *sol[2 * len(resp) :], ps[2])
