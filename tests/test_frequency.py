@@ -115,13 +115,28 @@ def _refined_max(f, poles=(), lo=-3.0, hi=7.0, n=4000):
     return (f0, 0.0) if f0 >= best else (best, arg)
 
 
-@pytest.fixture(scope="module", params=["rigid", "two_inertia"])
+#: the generic loops compile for 30-60 s each: run on purpose (-m slow)
+LOOPS = ["rigid"] + [pytest.param(n, marks=pytest.mark.slow) for n in ("two_inertia", "rigid_sensing")]
+
+
+def _with_special_points(loop, p):
+    """``p`` with two points appended: the README's unstable rigid design
+    (J = 0.0072, K_p = 400, soft: f1 > 0 but unstable), and an invalid one."""
+    extra = [loop.params("soft", K_p=400.0), loop.params("soft", K_p=-1.0)]
+    if loop.name == "rigid":
+        extra[0] = loop.params("soft", J=0.0072, K_p=400.0)
+    return type(p)(*(np.concatenate([np.asarray(v), [getattr(e, f) for e in extra]]) for f, v in zip(p._fields, p)))
+
+
+@pytest.fixture(scope="module", params=LOOPS)
 def case(request):
     loop = rtobjax.get_loop(request.param)
-    p = _random_points(loop, 2 * N_STABLE + 600, seed=7)
+    p = _with_special_points(loop, _random_points(loop, 2 * N_STABLE + 600, seed=7))
     out = jax.jit(jax.vmap(lambda q: frequency_point(q, loop)))(p)
     out = {k: np.asarray(v) for k, v in out.items()}
-    ref = {k: np.asarray(v) for k, v in rtobjax.analyze(p, loop).items()}
+    # analyze refuses the invalid (last) point: its report is padded after it
+    ref = rtobjax.analyze(type(p)(*(np.asarray(v)[:-1] for v in p)), loop)
+    ref = {k: np.append(np.asarray(v), np.zeros((), np.asarray(v).dtype)) for k, v in ref.items()}
     idx = np.flatnonzero(out["stable"] & ~ref["marginal"])[:N_STABLE]
     assert len(idx) == N_STABLE, f"only {len(idx)} stable points"
     return loop, p, out, ref, idx
@@ -277,11 +292,11 @@ def test_third_order_loop_hand_case():
         assert float(m.delay_margin) == pytest.approx(np.radians(pm) / w, rel=1e-10)
 
 
-def test_unstable_and_invalid_points_are_nan():
-    loop = rtobjax.RIGID
-    bad = loop.params("soft", J=0.0072, K_p=400.0)  # unstable although f1 > 0 (README)
-    out = jax.jit(lambda q: frequency_point(q, loop))(bad)
-    assert not bool(out["stable"]) and bool(out["valid"])
-    assert all(np.isnan(float(v)) for k, v in out.items() if k not in ("stable", "valid"))
-    out = jax.jit(lambda q: frequency_point(q, loop))(loop.params("soft", J=-1.0))
-    assert not bool(out["valid"]) and np.isnan(float(out["force_bandwidth"]))
+def test_unstable_and_invalid_points_are_nan(case):
+    loop, p, out, ref, idx = case
+    unstable, invalid = len(out["stable"]) - 2, len(out["stable"]) - 1
+    if loop.name == "rigid":
+        assert not out["stable"][unstable] and out["valid"][unstable]
+        assert all(np.isnan(v[unstable]) for k, v in out.items() if k not in ("stable", "valid"))
+    assert not out["valid"][invalid] and not out["stable"][invalid]
+    assert all(np.isnan(v[invalid]) for k, v in out.items() if k not in ("stable", "valid"))
