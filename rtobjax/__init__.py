@@ -19,8 +19,9 @@ jax.config.update("jax_enable_x64", True)
 
 __version__ = "0.1.0"
 
-from rtobjax.analysis import analyze, analyze_point, poles, routh_point, zeros  # noqa: E402
+from rtobjax.analysis import analyze, analyze_point, frequency, poles, routh_point, zeros  # noqa: E402
 from rtobjax.errors import InputError  # noqa: E402
+from rtobjax.interop import ControlSystems, to_control  # noqa: E402
 from rtobjax.loops import LOOPS, RIGID, Field, Loop, closed_loop, get_loop  # noqa: E402
 from rtobjax.loops.rigid.model import CharPoly, char_poly, char_poly_kp, numerator, state_space  # noqa: E402
 from rtobjax.loops.rigid.params import FIELDS, PRESETS, UNITS, Params, validate  # noqa: E402
@@ -47,6 +48,7 @@ __all__ = [
     "Atlas",
     "CharPoly",
     "Command",
+    "ControlSystems",
     "FIELDS",
     "Field",
     "GROUPS",
@@ -71,6 +73,7 @@ __all__ = [
     "closed_loop",
     "evaluate",
     "first_unstable_K_p",
+    "frequency",
     "get_loop",
     "load_sweep",
     "max_stable_K_p",
@@ -87,6 +90,7 @@ __all__ = [
     "state_space",
     "sweep",
     "time_metrics",
+    "to_control",
     "validate",
     "zeros",
     "__version__",

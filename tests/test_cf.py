@@ -24,7 +24,7 @@ GRID = "g_d = { geomspace = [10, 10000, 4] }\ng_r = { geomspace = [10, 10000, 3]
 #: (loop, metric groups, extra [params] lines): every group and every built-in loop at least once
 CASES = {
     "rigid_all": ("rigid", ["stability", "time", "digital"], "J = [0.00072, 0.0072]\nT_s = 0.0001\n"),
-    "rigid_routh": ("rigid", ["routh", "time_digital"], "K_p = [100, 400]\nT_s = 0.0002\n"),
+    "rigid_routh": ("rigid", ["routh", "frequency", "time_digital"], "K_p = [100, 400]\nT_s = 0.0002\n"),
     "two_inertia": ("two_inertia", ["stability"], "K_s = [100, 1000]\n"),
     "rigid_sensing": ("rigid_sensing", ["routh"], "T_d = [0.0001, 0.001]\n"),
 }

@@ -1,5 +1,6 @@
 """Stability analysis of any loop: the per-point report and its batched,
-blocked evaluation (:func:`analyze`), poles, and the ``routh`` verdicts.
+blocked evaluation (:func:`analyze`), poles, the ``routh`` verdicts, and the
+frequency-domain report (:func:`frequency`).
 
 Each function takes a :class:`~rtobjax.loops.Loop` (default: the paper's
 ``rigid`` loop). A loop's own fast paths (``rigid``'s closed-form quartic)
@@ -19,7 +20,7 @@ from rtobjax.analysis import generic
 from rtobjax.loops import RIGID, Loop, get_loop
 from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, flat_params, is_traced, vmap_points
 
-__all__ = ["analyze", "analyze_point", "routh_point", "poles", "zeros"]
+__all__ = ["analyze", "analyze_point", "frequency", "routh_point", "poles", "zeros"]
 
 
 def analyze_point(p, loop: Loop = RIGID) -> dict[str, jnp.ndarray]:
@@ -150,3 +151,21 @@ def zeros(params, loop: Loop | str = RIGID, output: str | None = None) -> jnp.nd
         )
     out, shape = _evaluate(_zeros_point(loop, output), loop, params)
     return out.reshape(shape + (loop.n_states,))
+
+
+@functools.cache
+def _frequency_point(loop: Loop):
+    from rtobjax.analysis.frequency import frequency_point
+
+    return functools.partial(frequency_point, loop=loop)
+
+
+def frequency(params, loop: Loop | str = RIGID) -> Mapping[str, jnp.ndarray]:
+    """Frequency-domain report of ``loop`` at every point of ``params``
+    (fields broadcast together): force bandwidth, peaks, gain/phase/delay
+    margins and sensitivity peak (the ``frequency`` metric group; definitions,
+    units and methods in :mod:`rtobjax.analysis.frequency`), a dict of arrays
+    of the broadcast shape. NaN at unstable points (``stable`` False)."""
+    loop = get_loop(loop)
+    out, shape = _evaluate(_frequency_point(loop), loop, params)
+    return {k: v.reshape(shape) for k, v in out.items()}

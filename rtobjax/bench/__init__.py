@@ -21,6 +21,7 @@ SECTIONS: dict[str, str] = {
     "sim": ".sim",
     "loops": ".loops",
     "kernels": ".kernels",
+    "frequency": ".frequency",
 }
 
 

@@ -91,10 +91,16 @@ _PRETTY = {
 }
 
 
+#: UDUNITS spellings shown as engineers write them
+_SHOWN_AS = {"0.05 lg(re 1)": "dB", "degree": "deg"}
+
+
 def _unit_tex(u: str) -> str:
     u = (u or "").strip()
     if not u or u in ("bool", "1"):
         return ""
+    if u in _SHOWN_AS:
+        return _SHOWN_AS[u]
     # UDUNITS exponents ("kg-1 m-2", "rad s-1", "kg m2") as superscripts
     return re.sub(r"\b([A-Za-z]+)(-?\d+)\b", lambda m: f"{m.group(1)}$^{{{m.group(2)}}}$", u)
 
