@@ -32,6 +32,7 @@ def _register():
         bench,
         guidelines,
         plot,  # noqa: F401  (rtobjax plot, rtobjax paper)
+        point,
         simulate,
         sweep,
     )

@@ -15,7 +15,7 @@ from rtobjax.errors import InputError
 _FORMATS = (".png", ".pdf", ".svg")
 
 
-def _parse_where(items) -> dict[str, float]:
+def parse_where(items) -> dict[str, float]:
     out: dict[str, float] = {}
     for it in items:
         name, sep, val = it.partition("=")
@@ -82,7 +82,7 @@ def plot(atlas_file, metric, x, y, where, nearest, surface, facet, output, width
         w, h = plots.parse_size(size)
     else:
         w, h = plots.check_size(width or w0, height or h0)
-    wh = _parse_where(where)
+    wh = parse_where(where)
     with open_atlas(atlas_file) as atlas:
         x, y = _default_axes(atlas, x, y)
         # every input error before drawing

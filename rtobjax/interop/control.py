@@ -11,6 +11,7 @@ import numpy as np
 from rtobjax.errors import InputError
 from rtobjax.loops import Loop, get_loop
 from rtobjax.loops.base import closed_loop
+from rtobjax.reports.point import broken_loop
 
 __all__ = ["ControlSystems", "to_control"]
 
@@ -52,17 +53,14 @@ def to_control(loop: Loop | str, params) -> ControlSystems:
     T = control.ss(
         A, b[:, None], C, d[:, None], inputs=["tau_cmd"], outputs=list(loop.signals), states=states, name=loop.name
     )
-    k = float(getattr(params, loop.gain))
-    A0 = np.asarray(closed_loop(loop, params._replace(**{loop.gain: 0.0})).A, dtype=float)
-    A1 = np.asarray(closed_loop(loop, params._replace(**{loop.gain: 1.0})).A, dtype=float)
-    U, s, Vt = np.linalg.svd(A1 - A0)
-    if s[0] == 0 or (len(s) > 1 and s[1] > 1e-9 * s[0]):
-        raise InputError(f"loop {loop.name}: dA/d{loop.gain} is not of rank one, so the loop cannot be broken at it")
-    u, v = U[:, 0] * s[0], Vt[0]
+    try:
+        A0, u, c = broken_loop(loop, params)
+    except ValueError as e:
+        raise InputError(f"{e}, so the loop cannot be broken at it") from None
     L = control.ss(
         A0,
         u[:, None],
-        -k * v[None, :],
+        c[None, :],
         np.zeros((1, 1)),
         inputs=["gain_out"],
         outputs=["gain_return"],

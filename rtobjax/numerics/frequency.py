@@ -56,6 +56,10 @@ REAL_TOL = 1e-4
 #: leading coefficients of a condition below this share of its largest one
 #: (after the scaling below) are rounding of exact zeros: set to 0
 TRIM_RTOL = 1e-12
+#: relative half-width of the bracket around a stationary point, and the
+#: false-position steps that refine a maximum inside it (see _max_ratio)
+BRACKET = 1e-2
+ILLINOIS_STEPS = 12
 #: a polished crossing is kept when |g(x)| <= RESIDUAL_RTOL * sum |g_i| x^i
 RESIDUAL_RTOL = 1e-8
 
@@ -145,6 +149,22 @@ def _max_ratio(num, den, lim, found, h):
             f1, g1 = f_at(x1)
             take = (slope != 0) & (x1 > 0) & jnp.isfinite(f1) & (f1 >= f)
             x, f, g = jnp.where(take, x1, x), jnp.where(take, f1, f), jnp.where(take, g1, g)
+        # a root of a high-degree h near a sharp resonance can be off by more
+        # than Newton on the expanded h' mends: where f' changes sign from +
+        # to - across x (1 +- BRACKET), Illinois false position on the
+        # accurately formed f' (each value kept only where f rises)
+        lo, hi = x * (1 - BRACKET), x * (1 + BRACKET)
+        glo, ghi = f_at(lo)[1], f_at(hi)[1]
+        inside = (glo > 0) & (ghi < 0)
+        for _ in range(ILLINOIS_STEPS):
+            xm = (lo * ghi - hi * glo) / jnp.where(ghi != glo, ghi - glo, 1.0)
+            xm = jnp.clip(xm, jnp.minimum(lo, hi), jnp.maximum(lo, hi))
+            fm, gm = f_at(xm)
+            right = gm < 0  # the maximum lies left of xm
+            hi, ghi, glo = jnp.where(right, xm, hi), jnp.where(right, gm, ghi), jnp.where(right, 0.5 * glo, glo)
+            lo, glo, ghi = jnp.where(right, lo, xm), jnp.where(right, glo, gm), jnp.where(right, ghi, 0.5 * ghi)
+            take = inside & jnp.isfinite(fm) & (fm > f)
+            x, f = jnp.where(take, xm, x), jnp.where(take, fm, f)
         better = ok & jnp.isfinite(f) & (f > best)
         best, arg = jnp.where(better, f, best), jnp.where(better, x, arg)
     better = jnp.isfinite(lim) & (lim > best)

@@ -179,7 +179,7 @@ class Slice:
 GRID_RTOL = 5e-6
 
 
-def _grid_text(ax: np.ndarray, value: float, limit: int = 20) -> str:
+def grid_text(ax: np.ndarray, value: float, limit: int = 20) -> str:
     """The grid values of an axis for an error message: all of them up to
     ``limit``, else the ends and the two around ``value``."""
     sa = np.sort(np.asarray(ax, dtype=np.float64))
@@ -222,12 +222,12 @@ def grid_index(atlas, name: str, value: float, nearest: bool = False, opt: str =
     if not (lo - 1e-9 * span <= value <= hi + 1e-9 * span):
         raise InputError(
             f"{atlas.path}: {opt} {name}={value:g} is outside the axis range [{lo:g}, {hi:g}] "
-            f"(grid: {_grid_text(ax, value)})"
+            f"(grid: {grid_text(ax, value)})"
         )
     if nearest:
         return i
     raise InputError(
-        f"{atlas.path}: {opt} {name}={value:g} is not a grid value of {name} (grid: {_grid_text(ax, value)}); "
+        f"{atlas.path}: {opt} {name}={value:g} is not a grid value of {name} (grid: {grid_text(ax, value)}); "
         f"give one of them, or add --nearest to use the nearest ({ax[i]:.6g})"
     )
 

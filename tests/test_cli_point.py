@@ -1,0 +1,121 @@
+"""``rtobjax point``: one design point's metrics and figure, and its errors."""
+
+import contextlib
+import io
+import json
+
+import numpy as np
+import pytest
+
+import rtobjax
+from rtobjax.cli.main import main
+
+SWEEP = """
+[sweep]
+name = "point-test"
+metrics = ["stability", "frequency"]
+[params]
+preset = "soft"
+J = 0.00072
+K_p = [100, 400]
+g_d = { geomspace = [100, 1000, 3] }
+g_r = { geomspace = [100, 1000, 3] }
+"""
+
+
+def run_cli(*args):
+    out, err = io.StringIO(), io.StringIO()
+    code = 0
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rv = main(list(args))
+            code = rv if isinstance(rv, int) else 0
+        except SystemExit as e:
+            code = e.code or 0
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("point")
+    sweep = d / "s.toml"
+    sweep.write_text(SWEEP)
+    atlas = d / "s.h5"
+    rtobjax.run_sweep(rtobjax.load_sweep(sweep), atlas)
+    return d, sweep, atlas
+
+
+def _null_to_nan(v):
+    return np.nan if v is None else (np.inf if v == "inf" else v)
+
+
+def test_json_and_figure_from_an_atlas_match_the_atlas(files):
+    d, sweep, atlas = files
+    g = float(np.geomspace(100, 1000, 3)[1])
+    code, _, err = run_cli(
+        "point",
+        str(atlas),
+        "--where",
+        "K_p=400",
+        "--where",
+        f"g_d={g!r}",
+        "--where",
+        "g_r=1000",
+        "-o",
+        str(d / "p.png"),
+        "--json",
+        str(d / "p.json"),
+    )
+    assert code == 0, err
+    assert (d / "p.png").stat().st_size > 10_000
+    doc = json.loads((d / "p.json").read_text())
+    assert doc["params"]["K_p"] == 400 and doc["params"]["g_r"] == 1000 and doc["loop"] == "rigid"
+    with rtobjax.open_atlas(str(atlas)) as a:
+        idx = (a.nearest("K_p", 400), a.nearest("g_d", g), a.nearest("g_r", 1000))
+        for group in ("stability", "frequency"):
+            for k, v in doc["metrics"][group].items():
+                want = np.asarray(a.dataset(k)[idx])
+                got = _null_to_nan(v)
+                if want.dtype.kind in "bu":
+                    assert bool(got) == bool(want), k
+                else:
+                    np.testing.assert_allclose(got, want, rtol=1e-12, err_msg=k)
+    assert set(doc["metrics"]["time"]) >= {"overshoot", "settling_time", "iae"}
+
+
+def _one_line(code, err, *needles):
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rtobjax: error: "), err
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+@pytest.mark.parametrize(
+    "args, needles",
+    [
+        (
+            ["--where", "K_p=400", "--where", "g_d=100", "--where", "g_r=101"],
+            ["g_r=101", "not a grid value", "316.228"],
+        ),
+        (["--where", "K_p=400", "--where", "g_d=100"], ["axis g_r needs --where g_r=VALUE", "100, 316.228, 1000"]),
+        (
+            ["--where", "K_p=400", "--where", "g_d=100", "--where", "g_r=100", "--where", "K_s=3"],
+            ["'K_s' is not an axis"],
+        ),
+        (["--where", "K_p=4x"], ["is not a number"]),
+    ],
+)
+def test_bad_where_is_one_line_and_writes_nothing(files, args, needles):
+    d, sweep, atlas = files
+    out = d / "bad.png"
+    code, _, err = run_cli("point", str(sweep), *args, "-o", str(out))
+    _one_line(code, err, *needles)
+    assert not out.exists()
+
+
+def test_no_output_and_missing_file(files):
+    d, sweep, atlas = files
+    _one_line(*run_cli("point", str(sweep), "--where", "K_p=400")[::2], "-o POINT.png and/or --json")
+    _one_line(*run_cli("point", str(d / "nope.toml"), "--json", str(d / "x.json"))[::2], "no such file")
+    assert not (d / "x.json").exists()
