@@ -173,7 +173,7 @@ def test_grid_text_and_match():
     assert plots.grid_match(ax, float(f"{ax[40]:.6g}")) == 40
     assert plots.grid_match(ax, 300.0) is None
     assert plots.grid_match(np.array([0.0, 1.0]), 0.0) == 0
-    t = plots._grid_text(ax, 300.0)
+    t = plots.grid_text(ax, 300.0)
     assert t.startswith("10, 10.4713, 10.9648 ... ") and t.endswith("(151 values)")
     i = int(np.searchsorted(ax, 300.0))
     assert f"{ax[i - 1]:.6g}, {ax[i]:.6g}" in t

@@ -167,7 +167,9 @@ def test_bandwidth_against_python_control(case):
     for i in idx:
         A, b, C, d = _ss(loop, _take(p, i))
         for key, row in (("estimate_bandwidth", 0), ("force_bandwidth", 1)):
-            bw = control.bandwidth(control.ss(A, b[:, None], C[row : row + 1], d[row : row + 1]))
+            # python-control's own ss -> tf conversion first: its bandwidth on a
+            # TransferFunction is 10x faster than on a StateSpace (same method)
+            bw = control.bandwidth(control.tf(control.ss(A, b[:, None], C[row : row + 1], d[row : row + 1])))
             if np.isinf(bw) and np.isfinite(out[key][i]):
                 # python-control searches its default frequency range only;
                 # check the crossing it did not reach on a dense grid

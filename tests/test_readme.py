@@ -92,7 +92,11 @@ RULES: dict[str, Rule] = {
     "rtobjax plot results/paper/atlases/fig4_soft.h5 --metric spectral_abscissa --where J=0.0072 --where K_p=400 "
     "-o sa.png": Rule(),
     "rtobjax point sweeps/paper_fig6_hard.toml --where J=0.0072 --where K_p=400 --where g_d=301.995 "
-    "--where g_r=301.995 -o point.png --json point.json": Rule(),
+    "--where g_r=301.995 -o point.png --json point.json": Rule(
+        run=None,
+        why="tests/test_cli_point.py runs `rtobjax point` on a sweep file and an atlas (its 30-40 s are "
+        "compiles, the same for this sweep)",
+    ),
     "rtobjax sweep sweeps/paper_fig6_hard.toml -o hard.h5": Rule(),
     "rtobjax info hard.h5": Rule(),
     "rtobjax plot hard.h5 --metric spectral_abscissa --x g_d --y g_r --where J=0.0072 --where K_p=400 -o map.png": (

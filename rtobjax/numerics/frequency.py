@@ -156,7 +156,9 @@ def _max_ratio(num, den, lim, found, h):
         lo, hi = x * (1 - BRACKET), x * (1 + BRACKET)
         glo, ghi = f_at(lo)[1], f_at(hi)[1]
         inside = (glo > 0) & (ghi < 0)
-        for _ in range(ILLINOIS_STEPS):
+
+        def step(_, c, inside=inside):
+            lo, hi, glo, ghi, x, f = c
             xm = (lo * ghi - hi * glo) / jnp.where(ghi != glo, ghi - glo, 1.0)
             xm = jnp.clip(xm, jnp.minimum(lo, hi), jnp.maximum(lo, hi))
             fm, gm = f_at(xm)
@@ -164,7 +166,10 @@ def _max_ratio(num, den, lim, found, h):
             hi, ghi, glo = jnp.where(right, xm, hi), jnp.where(right, gm, ghi), jnp.where(right, 0.5 * glo, glo)
             lo, glo, ghi = jnp.where(right, lo, xm), jnp.where(right, glo, gm), jnp.where(right, ghi, 0.5 * ghi)
             take = inside & jnp.isfinite(fm) & (fm > f)
-            x, f = jnp.where(take, xm, x), jnp.where(take, fm, f)
+            return lo, hi, glo, ghi, jnp.where(take, xm, x), jnp.where(take, fm, f)
+
+        # a loop, not unrolled: 12 steps x every stationary point would multiply the compile time
+        x, f = lax.fori_loop(0, ILLINOIS_STEPS, step, (lo, hi, glo, ghi, x, f))[4:]
         better = ok & jnp.isfinite(f) & (f > best)
         best, arg = jnp.where(better, f, best), jnp.where(better, x, arg)
     better = jnp.isfinite(lim) & (lim > best)
