@@ -77,7 +77,7 @@ def test_verdict_classes():
     [
         ("map", "spectral_abscissa", (640, 480)),
         ("map", "stable", (500, 400)),
-        ("map", "max_stable_K_p", (700, 500)),  # inf where no K_p destabilises: grey
+        ("map", "max_stable_K_p", (700, 500)),  # inf where no K_p destabilises: hatched
         ("surface", "f1", (800, 600)),
         ("facet", "routh_c1", (900, 500)),
         ("facet-surface", "natural_frequency", (900, 700)),
@@ -236,3 +236,16 @@ def test_titles_carry_units_and_typeset_any_loop_field():
     assert value_text("T_d", 0.001, "s") == "$T_{d}$ = 0.001 s"
     assert label("spectral_abscissa", "s-1") == "spectral abscissa [s$^{-1}$]"
     assert label("w_i", "rad s-1") == "$w_{i}$ [rad s$^{-1}$]"
+
+
+def test_plus_inf_is_hatched_not_grey_like_nan(atlas):
+    """+inf (max_stable_K_p where no gain destabilises) is a value, NaN a hole:
+    the map hatches the +inf cells and names them in the legend."""
+    w = {"J": 0.0072, "K_p": 400}
+    fig = plots.plot_map(atlas, "max_stable_K_p", "g_d", "g_r", w, size_px=(700, 500), dpi=100)
+    labels = [t.get_text() for a in fig.axes if a.get_legend() for t in a.get_legend().get_texts()]
+    z = np.asarray(atlas.dataset("max_stable_K_p")[atlas.nearest("J", 0.0072), atlas.nearest("K_p", 400)])
+    assert np.isposinf(z).any()
+    assert "+inf (no limit)" in labels
+    hatches = [h for a in fig.axes for c in a.collections for h in (getattr(c, "hatches", None) or [c.get_hatch()])]
+    assert "//" in hatches

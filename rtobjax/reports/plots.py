@@ -462,6 +462,12 @@ def _draw_map(ax, s: Slice, sc: _Scale, boundary: bool = True):
     if yl:
         ax.set_yscale("log")
     handles = []
+    # +inf is a value (a margin or gain limit that never runs out), not a hole like NaN
+    # (an unstable or invalid point): hatched white, so the two greys are not confused
+    top = np.isposinf(np.asarray(s.z, dtype=np.float64))
+    if top.any() and len(s.xv) > 1 and len(s.yv) > 1:
+        ax.contourf(s.xv, s.yv, top.astype(float), levels=[0.5, 1.5], colors=["white"], hatches=["//"])
+        handles.append(Patch(facecolor="white", edgecolor="0.3", hatch="//", label="+inf (no limit)"))
     if boundary:
         pb = None if s.f1 is None else np.where(np.isfinite(s.f1), s.f1, 0.0)
         for a, style, lab in (
