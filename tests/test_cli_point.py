@@ -119,3 +119,35 @@ def test_no_output_and_missing_file(files):
     _one_line(*run_cli("point", str(sweep), "--where", "K_p=400")[::2], "-o POINT.png and/or --json")
     _one_line(*run_cli("point", str(d / "nope.toml"), "--json", str(d / "x.json"))[::2], "no such file")
     assert not (d / "x.json").exists()
+
+
+def test_guidelines_report_performance_on_a_frequency_atlas(files):
+    """`rtobjax guidelines` on this atlas (stability + frequency): per slice the
+    largest force bandwidth meeting the margins, against the atlas' own arrays."""
+    d, sweep, atlas = files
+    md, js = d / "g.md", d / "g.json"
+    code, _, err = run_cli("guidelines", str(atlas), "-o", str(md), "--json", str(js), "--min-phase-margin", "40")
+    assert code == 0, err
+    doc = json.loads(js.read_text())
+    assert doc["options"]["margins"]["min_phase_margin"] == 40
+    assert "Performance (frequency group)" in md.read_text()
+    with rtobjax.open_atlas(str(atlas)) as a:
+        k = {
+            m: np.asarray(a.dataset(m)[:])
+            for m in ("stable", "marginal", "gain_margin", "phase_margin", "sensitivity_peak", "force_bandwidth")
+        }
+        for s in doc["slices"]:
+            i = s["index"]["K_p"]
+            ok = (
+                k["stable"][i].astype(bool)
+                & ~k["marginal"][i].astype(bool)
+                & (k["gain_margin"][i] >= 6)
+                & (k["phase_margin"][i] >= 40)
+                & (k["sensitivity_peak"][i] <= 2)
+            )
+            perf = s["performance"]
+            assert perf["n_candidates"] == int(ok.sum())
+            if ok.any():
+                assert perf["best"]["force_bandwidth"] == float(k["force_bandwidth"][i][ok].max())
+            else:
+                assert perf["best"] is None

@@ -31,7 +31,21 @@ from rtobjax.errors import InputError
 )
 @click.option("--bandwidth-metric", default=None, help="Name of the bandwidth metric (default: auto).")
 @click.option("--max-cutoff", type=float, default=None, help="Requirement: g_d, g_r <= this [rad/s].")
-def guidelines_cmd(atlas_files, md_out, json_out, kp_factor, min_bandwidth, bandwidth_metric, max_cutoff):
+@click.option("--min-gain-margin", type=float, default=6.0, show_default=True, help="Performance requirement [dB].")
+@click.option("--min-phase-margin", type=float, default=45.0, show_default=True, help="Performance requirement [deg].")
+@click.option("--max-sensitivity-peak", type=float, default=2.0, show_default=True, help="Performance requirement: Ms.")
+def guidelines_cmd(
+    atlas_files,
+    md_out,
+    json_out,
+    kp_factor,
+    min_bandwidth,
+    bandwidth_metric,
+    max_cutoff,
+    min_gain_margin,
+    min_phase_margin,
+    max_sensitivity_peak,
+):
     """Design guidelines per slice, robust regions and the paper's claims checked."""
     from rtobjax.reports.guidelines import guidelines, to_markdown
     from rtobjax.sweeping.atlas import open_atlas
@@ -42,6 +56,16 @@ def guidelines_cmd(atlas_files, md_out, json_out, kp_factor, min_bandwidth, band
         raise InputError(f"--min-bandwidth {min_bandwidth:g}: must be a finite number >= 0 [rad/s]")
     if max_cutoff is not None and not (max_cutoff > 0 and math.isfinite(max_cutoff)):
         raise InputError(f"--max-cutoff {max_cutoff:g}: must be a finite number > 0 [rad/s]")
+    for opt, v in (("--min-gain-margin", min_gain_margin), ("--min-phase-margin", min_phase_margin)):
+        if not math.isfinite(v):
+            raise InputError(f"{opt} {v:g}: must be a finite number")
+    if not (max_sensitivity_peak >= 1 and math.isfinite(max_sensitivity_peak)):
+        raise InputError(f"--max-sensitivity-peak {max_sensitivity_peak:g}: must be a finite number >= 1 (Ms >= 1)")
+    margins = {
+        "min_gain_margin": min_gain_margin,
+        "min_phase_margin": min_phase_margin,
+        "max_sensitivity_peak": max_sensitivity_peak,
+    }
     for opt, path in (("--output", md_out), ("--json", json_out)):
         if path is not None:
             check_writable(path, opt)
@@ -57,6 +81,7 @@ def guidelines_cmd(atlas_files, md_out, json_out, kp_factor, min_bandwidth, band
             min_bandwidth=min_bandwidth,
             bandwidth_metric=bandwidth_metric,
             max_cutoff=max_cutoff,
+            margins=margins,
         )
         md = to_markdown(g)
         js = g.to_json() if json_out else None

@@ -95,6 +95,7 @@ from typing import Any
 import numpy as np
 
 from rtobjax.errors import InputError, safe
+from rtobjax.reports import performance
 
 __all__ = [
     "BANDS",
@@ -161,6 +162,9 @@ class SliceResult:
     requirement: str
     n_candidates: int
     inconsistent_max_stable_K_p: int = 0
+    #: with the frequency group: best force bandwidth under margins, Pareto front
+    #: (rtobjax.reports.performance.plane_performance)
+    performance: dict[str, Any] | None = None
     stable_ratio_range: list[float] | None = None
     unstable_ratio_range: list[float] | None = None
     # planes kept for the robust and claim passes (not serialised)
@@ -394,6 +398,7 @@ def slice_guidelines(
     min_bandwidth: float | None = None,
     bandwidth_metric: str | None = None,
     max_cutoff: float | None = None,
+    margins: dict[str, float] | None = None,
 ) -> list[SliceResult]:
     """One :class:`SliceResult` per slice of ``atlas`` (in C order of its
     non-frequency axes). Raises ``InputError`` naming the file when it has no
@@ -408,6 +413,10 @@ def slice_guidelines(
     ]
     if bw_metric:
         want.append(bw_metric)
+    perf = performance.available(have)
+    if perf:
+        want += [m for m in performance.METRICS if m not in want]
+    limits = {**performance.DEFAULTS, **(margins or {})}
     gain_metric = _gain_metric(have)
     g_d = np.asarray(atlas.axes["g_d"], dtype=np.float64)
     g_r = np.asarray(atlas.axes["g_r"], dtype=np.float64)
@@ -496,6 +505,7 @@ def slice_guidelines(
                 requirement=req,
                 n_candidates=int(meets.sum()),
                 inconsistent_max_stable_K_p=bad_mk,
+                performance=performance.plane_performance(pl, good, g_d, g_r, limits) if perf else None,
                 stable_ratio_range=_range(ratio[st]),
                 unstable_ratio_range=_range(ratio[valid & ~st]),
                 _stable=st,
@@ -833,8 +843,11 @@ def guidelines(
     min_bandwidth: float | None = None,
     bandwidth_metric: str | None = None,
     max_cutoff: float | None = None,
+    margins: dict[str, float] | None = None,
 ) -> Guidelines:
-    """Everything for a list of open atlases: slices, robust regions, claims."""
+    """Everything for a list of open atlases: slices, robust regions, claims.
+    ``margins``: overrides of :data:`rtobjax.reports.performance.DEFAULTS`
+    for atlases with the frequency group."""
     atlases = list(atlases)
     if not atlases:
         raise InputError("guidelines: no atlas given")
@@ -847,6 +860,7 @@ def guidelines(
             min_bandwidth=min_bandwidth,
             bandwidth_metric=bandwidth_metric,
             max_cutoff=max_cutoff,
+            margins=margins,
         )
         slices += ss
         info.append(
@@ -866,6 +880,7 @@ def guidelines(
             "min_bandwidth": min_bandwidth,
             "bandwidth_metric": bandwidth_metric,
             "max_cutoff": max_cutoff,
+            "margins": {**performance.DEFAULTS, **(margins or {})},
             "soft_max_K_env": SOFT_MAX_K_ENV,
             "stiff_min_K_env": STIFF_MIN_K_ENV,
         },
@@ -987,6 +1002,37 @@ def to_markdown(g: Guidelines, level: int = 2) -> str:
                 f"{_pt(s.best_margin)} | {bk} | {_pt(s.recommended)} |"
             )
         L.append("")
+        perf = [s for s in ss if s.performance is not None]
+        if perf:
+            L += [
+                f"Performance (frequency group): the largest force bandwidth among points meeting: "
+                f"{perf[0].performance['requirement']}; Pareto front of force bandwidth vs gain margin "
+                "(its size; the points are in the JSON).",
+                "",
+                "| slice | candidates | best (g_d, g_r) | force bandwidth [rad/s] | GM [dB] | PM [deg] | Ms | "
+                "delay margin [s] | Pareto points |",
+                "|---|---|---|---|---|---|---|---|---|",
+            ]
+            for s in perf:
+                b = s.performance["best"]
+                cells = (
+                    ["none", "-", "-", "-", "-", "-"]
+                    if b is None
+                    else [
+                        f"({_g(b['g_d'])}, {_g(b['g_r'])})",
+                        _g(b["force_bandwidth"]),
+                        _g(b["gain_margin"]),
+                        _g(b["phase_margin"]),
+                        _g(b["sensitivity_peak"]),
+                        _g(b["delay_margin"]),
+                    ]
+                )
+                L.append(
+                    f"| {_label(s.params, names)} | {s.performance['n_candidates']} | "
+                    + " | ".join(cells)
+                    + f" | {len(s.performance['pareto'])} |"
+                )
+            L.append("")
     nbad = sum(s.inconsistent_max_stable_K_p for s in g.slices)
     if nbad:
         L += [
