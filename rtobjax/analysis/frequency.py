@@ -30,7 +30,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from rtobjax.analysis.generic import GAIN_RTOL, char_poly, gain_polys_raw
+from rtobjax.analysis.generic import char_poly, gain_polys_raw, structural_zeros
 from rtobjax.loops.base import Loop, state_space
 from rtobjax.numerics.frequency import measures
 from rtobjax.numerics.polynomial import routh, ss_numerator
@@ -73,7 +73,7 @@ def frequency_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.nd
     c = char_poly(loop, q, closed_form) if closed_form and loop.char_poly is not None else P0 + k * Q
     stable = routh(c).stable & valid
     # a structural zero of P (its constant term: an integrator at K = 0) stays 0
-    P = jnp.where(jnp.abs(P0) <= GAIN_RTOL * jnp.abs(P0 + jnp.maximum(k, 1.0) * Q), 0.0, P0)
+    P = structural_zeros(P0, Q, k)
     A, b, C, d = state_space(loop, q)
     den = c / c[0]
     (hat, env), m = measures([ss_numerator(A, b, C[i], d[i]) for i in (0, 1)], den, P, Q, k)

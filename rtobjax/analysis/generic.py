@@ -43,6 +43,7 @@ __all__ = [
     "poles_point",
     "zeros_point",
     "gain_polys",
+    "structural_zeros",
     "check_affine",
     "ZERO_RTOL",
 ]
@@ -90,10 +91,14 @@ def gain_polys(loop: Loop, p, closed_form: bool = True):
     structural zero (``P``'s constant term when the loop has an integrator at
     ``K = 0``) must stay 0, or its spurious sign would change the verdict
     near ``K = 0``."""
-    k = getattr(p, loop.gain)
     P, Q = gain_polys_raw(loop, p, closed_form)
-    P = jnp.where(jnp.abs(P) <= GAIN_RTOL * jnp.abs(P + jnp.maximum(k, 1.0) * Q), 0.0, P)
-    return P, Q
+    return structural_zeros(P, Q, getattr(p, loop.gain)), Q
+
+
+def structural_zeros(P, Q, k):
+    """``P`` with each coefficient at most ``GAIN_RTOL`` of ``|P + K1 Q|``,
+    ``K1 = max(k, 1)``, set to 0 (see :func:`gain_polys`)."""
+    return jnp.where(jnp.abs(P) <= GAIN_RTOL * jnp.abs(P + jnp.maximum(k, 1.0) * Q), 0.0, P)
 
 
 def gain_polys_raw(loop: Loop, p, closed_form: bool = True):
@@ -181,8 +186,7 @@ def analyze_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.ndar
     re, im = roots(c)
     mag = jnp.sqrt(re * re + im * im)
     zeta = jnp.min(jnp.where(mag > 0, -re / jnp.where(mag > 0, mag, 1.0), -jnp.sign(re)))
-    k1 = jnp.maximum(getattr(q, loop.gain), 1.0)
-    P = jnp.where(jnp.abs(P0) <= GAIN_RTOL * jnp.abs(P0 + k1 * Q), 0.0, P0)
+    P = structural_zeros(P0, Q, getattr(q, loop.gain))
     limits = max_stable_gain(P, Q)
     A, b, C, d = state_space(loop, q)
     num = ss_numerator(A, b, C[0], d[0])

@@ -54,13 +54,13 @@ def to_control(loop: Loop | str, params) -> ControlSystems:
         A, b[:, None], C, d[:, None], inputs=["tau_cmd"], outputs=list(loop.signals), states=states, name=loop.name
     )
     try:
-        A0, u, c = broken_loop(loop, params)
+        A0, u, v = broken_loop(loop, params)
     except ValueError as e:
         raise InputError(f"{e}, so the loop cannot be broken at it") from None
     L = control.ss(
         A0,
         u[:, None],
-        c[None, :],
+        -float(getattr(params, loop.gain)) * v[None, :],
         np.zeros((1, 1)),
         inputs=["gain_out"],
         outputs=["gain_return"],

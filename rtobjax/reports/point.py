@@ -22,18 +22,16 @@ __all__ = ["broken_loop", "point_report", "point_figure"]
 
 
 def broken_loop(loop: Loop, p):
-    """``(A_0, u, c)`` with ``L(s) = c (sI - A_0)^-1 u`` the force loop broken
-    at the loop's gain ``K`` (numpy, one point): ``A(K) = A_0 + K u v^T``
-    (``dA/dK`` of rank one) and ``c = -K v^T``, so that the unity negative
-    feedback of ``L`` is the closed loop. Raises ``ValueError`` if ``dA/dK``
-    is not of rank one."""
-    k = float(getattr(p, loop.gain))
+    """``(A_0, u, v)`` with ``A(K) = A_0 + K u v^T`` (numpy, one point;
+    ``dA/dK`` of rank one): the force loop broken at the loop's gain is
+    ``L(s) = -K v^T (sI - A_0)^-1 u``, whose unity negative feedback is the
+    closed loop. Raises ``ValueError`` if ``dA/dK`` is not of rank one."""
     A0 = np.asarray(closed_loop(loop, p._replace(**{loop.gain: 0.0})).A, dtype=float)
     A1 = np.asarray(closed_loop(loop, p._replace(**{loop.gain: 1.0})).A, dtype=float)
     U, s, Vt = np.linalg.svd(A1 - A0)
     if s[0] == 0 or (len(s) > 1 and s[1] > 1e-9 * s[0]):
         raise ValueError(f"loop {loop.name}: dA/d{loop.gain} is not of rank one")
-    return A0, U[:, 0] * s[0], -k * Vt[0]
+    return A0, U[:, 0] * s[0], Vt[0]
 
 
 def _resp(A, b, c, d, w):
@@ -88,16 +86,13 @@ def point_report(loop: Loop, params, time_options: dict | None = None) -> dict[s
     for o in loop.outputs:
         j = loop.signals.index(o)
         bode[o] = _resp(A, b, C[j], d[j], w)
-    A0, u, c = broken_loop(loop, params)
-    bode["L"] = _resp(A0, u, c, 0.0, w)
+    A0, u, v = broken_loop(loop, params)
     k = float(getattr(params, loop.gain))
+    bode["L"] = _resp(A0, u, -k * v, 0.0, w)
     kmax = stability.get("max_stable_K_p", math.nan)
     top = max(1e3 * k, 10 * kmax) if math.isfinite(kmax) and kmax > 0 else 1e3 * max(k, 1e-3)
     gains = np.geomspace(max(k, 1e-3) * 1e-3, top, 400)
-    v = -c / k if k > 0 else None
-    locus = None
-    if v is not None:
-        locus = np.linalg.eigvals(A0[None] + gains[:, None, None] * np.outer(u, v)[None])
+    locus = np.linalg.eigvals(A0[None] + gains[:, None, None] * np.outer(u, v)[None])
     return {
         "loop": loop.name,
         "params": {f: float(getattr(params, f)) for f in loop.field_names},
@@ -109,7 +104,7 @@ def point_report(loop: Loop, params, time_options: dict | None = None) -> dict[s
         "poles": poles,
         "zeros": zeros,
         "locus": (gains, locus),
-        "locus_limit": np.linalg.eigvals(A0 + kmax * np.outer(u, v)) if v is not None and math.isfinite(kmax) else None,
+        "locus_limit": np.linalg.eigvals(A0 + kmax * np.outer(u, v)) if math.isfinite(kmax) else None,
     }
 
 
@@ -197,11 +192,8 @@ def point_figure(rep: dict[str, Any], size_px=(1500, 950), dpi: int = 100):
     # 6. root locus over the gain
     a = ax[5]
     gains, locus = rep["locus"]
-    if locus is not None:
-        a.scatter(
-            locus.real.ravel(), locus.imag.ravel(), c=np.repeat(np.log10(gains), locus.shape[1]), s=2, cmap="viridis"
-        )
-        a.plot(p.real, p.imag, "x", color="C3", ms=8, label=f"{gain} = {rep['params'][gain]:.4g}")
+    a.scatter(locus.real.ravel(), locus.imag.ravel(), c=np.repeat(np.log10(gains), locus.shape[1]), s=2, cmap="viridis")
+    a.plot(p.real, p.imag, "x", color="C3", ms=8, label=f"{gain} = {rep['params'][gain]:.4g}")
     lim_p = rep["locus_limit"]
     kmax = m.get("max_stable_K_p", math.nan)
     if lim_p is not None:
