@@ -11,6 +11,9 @@ Tolerances (float64, eps = 2.2e-16):
 - ``RTOL_TRAJ = 1e-8``: linear trajectories against an expm/lsim reference.
 """
 
+import contextlib
+import io
+
 import numpy as np
 
 RTOL_COEF = 1e-12
@@ -47,3 +50,29 @@ def rel_root_error(got: np.ndarray, ref: np.ndarray) -> float:
         k = int(np.argmin([abs(g - r) for g in got]))
         worst = max(worst, abs(got.pop(k) - r) / max(abs(r), 1e-300))
     return worst
+
+
+def run_cli(*args):
+    """``rtobjax ARGS`` in-process: (exit code, stdout, stderr)."""
+    from rtobjax.cli.main import main
+
+    out, err = io.StringIO(), io.StringIO()
+    code = 0
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rv = main(list(args))
+            code = rv if isinstance(rv, int) else 0
+        except SystemExit as e:
+            code = e.code or 0
+    return code, out.getvalue(), err.getvalue()
+
+
+def one_line_error(code, err, *needles):
+    """Assert exit 2 and a single ``rtobjax: error: ...`` line holding every
+    needle; returns the line."""
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("rtobjax: error: "), err
+    for n in needles:
+        assert n in lines[0], lines[0]
+    return lines[0]

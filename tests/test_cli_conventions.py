@@ -5,14 +5,13 @@ enumerations listed by ``--help``, ``plot --where`` on the grid (or
 
 from __future__ import annotations
 
-import contextlib
 import io
 
 import numpy as np
 import pytest
+from helpers import one_line_error, run_cli
 
 import rtobjax
-from rtobjax.cli.main import main
 from rtobjax.reports import plots
 from rtobjax.sweeping.engine import Progress, Status
 
@@ -27,28 +26,6 @@ K_p = [400, 1000]
 g_d = { geomspace = [10, 10000, 7] }
 g_r = { geomspace = [10, 10000, 6] }
 """
-
-
-def run_cli(*args):
-    """In-process: (exit code, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rv = main(list(args))
-            code = rv if isinstance(rv, int) else 0
-        except SystemExit as e:
-            code = e.code or 0
-    return code, out.getvalue(), err.getvalue()
-
-
-def _one_line_error(code, err, *needles):
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("rtobjax: error: "), err
-    for n in needles:
-        assert n in lines[0], lines[0]
-    return lines[0]
 
 
 @pytest.fixture(scope="module")
@@ -90,9 +67,9 @@ def test_output_option_everywhere_old_spelling_hidden(cmd, hidden):
 
 def test_bad_choice_is_one_line_naming_the_option(tmp_path):
     code, _, err = run_cli("simulate", "--method", "euler", "--T-s", "1e-3", "-o", str(tmp_path / "x.h5"))
-    _one_line_error(code, err, "--method", "tustin")
+    one_line_error(code, err, "--method", "tustin")
     code, _, err = run_cli("bench", "nope")
-    _one_line_error(code, err, "'nope' is not one of", "core")
+    one_line_error(code, err, "'nope' is not one of", "core")
     assert list(tmp_path.iterdir()) == []
 
 
@@ -138,16 +115,16 @@ def test_simulate_status_line_while_compiling(tmp_path):
 def test_plot_where_off_grid_is_an_error_listing_the_grid(atlas_path, tmp_path):
     out = tmp_path / "p.png"
     code, _, err = run_cli("plot", str(atlas_path), "--where", "J=0.007", "--where", "K_p=400", "-o", str(out))
-    line = _one_line_error(code, err, "--where J=0.007", "not a grid value", "0.00072, 0.0072", "--nearest")
+    line = one_line_error(code, err, "--where J=0.007", "not a grid value", "0.00072, 0.0072", "--nearest")
     assert "(0.0072)" in line  # the nearest, named
     code, _, err = run_cli("plot", str(atlas_path), "--where", "K_p=500", "-o", str(out))
-    _one_line_error(code, err, "K_p=500", "400, 1000")
+    one_line_error(code, err, "K_p=500", "400, 1000")
     # outside the range: the range and the grid
     code, _, err = run_cli("plot", str(atlas_path), "--where", "J=1", "--nearest", "-o", str(out))
-    _one_line_error(code, err, "J=1 is outside the axis range", "0.00072, 0.0072")
+    one_line_error(code, err, "J=1 is outside the axis range", "0.00072, 0.0072")
     # a plotted axis cannot be fixed, on the grid or off it
     code, _, err = run_cli("plot", str(atlas_path), "--where", "g_d=123", "-o", str(out))
-    _one_line_error(code, err, "g_d is a plotted axis")
+    one_line_error(code, err, "g_d is a plotted axis")
     assert not out.exists() and list(tmp_path.iterdir()) == []
 
 
@@ -191,7 +168,7 @@ def test_guidelines_output_md_alias_json_and_wrote(atlas_path, tmp_path):
     assert code == 0 and err.strip() == f"wrote {md2}"
     assert md1.read_text() == md2.read_text() and js.read_text().startswith("{")
     code, _, err = run_cli("guidelines", str(atlas_path), "-o", str(tmp_path))
-    _one_line_error(code, err, "--output", "is a folder")
+    one_line_error(code, err, "--output", "is a folder")
 
 
 def test_bench_output_alias_and_wrote(tmp_path, monkeypatch):
@@ -225,7 +202,7 @@ def test_paper_output_alias_and_wrote(tmp_path, monkeypatch):
     f = tmp_path / "file"
     f.write_text("")
     code, _, err = run_cli("paper", "-o", str(f))
-    _one_line_error(code, err, "--output", "is a file")
+    one_line_error(code, err, "--output", "is a file")
 
 
 # ------------------------------------------------------------------ progress

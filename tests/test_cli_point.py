@@ -1,14 +1,12 @@
 """``rtobjax point``: one design point's metrics and figure, and its errors."""
 
-import contextlib
-import io
 import json
 
 import numpy as np
 import pytest
+from helpers import one_line_error, run_cli
 
 import rtobjax
-from rtobjax.cli.main import main
 
 SWEEP = """
 [sweep]
@@ -21,18 +19,6 @@ K_p = [100, 400]
 g_d = { geomspace = [100, 1000, 3] }
 g_r = { geomspace = [100, 1000, 3] }
 """
-
-
-def run_cli(*args):
-    out, err = io.StringIO(), io.StringIO()
-    code = 0
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rv = main(list(args))
-            code = rv if isinstance(rv, int) else 0
-        except SystemExit as e:
-            code = e.code or 0
-    return code, out.getvalue(), err.getvalue()
 
 
 @pytest.fixture(scope="module")
@@ -83,14 +69,6 @@ def test_json_and_figure_from_an_atlas_match_the_atlas(files):
     assert set(doc["metrics"]["time"]) >= {"overshoot", "settling_time", "iae"}
 
 
-def _one_line(code, err, *needles):
-    assert code == 2, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("rtobjax: error: "), err
-    for n in needles:
-        assert n in lines[0], lines[0]
-
-
 @pytest.mark.parametrize(
     "args, needles",
     [
@@ -110,14 +88,14 @@ def test_bad_where_is_one_line_and_writes_nothing(files, args, needles):
     d, sweep, atlas = files
     out = d / "bad.png"
     code, _, err = run_cli("point", str(sweep), *args, "-o", str(out))
-    _one_line(code, err, *needles)
+    one_line_error(code, err, *needles)
     assert not out.exists()
 
 
 def test_no_output_and_missing_file(files):
     d, sweep, atlas = files
-    _one_line(*run_cli("point", str(sweep), "--where", "K_p=400")[::2], "-o POINT.png and/or --json")
-    _one_line(*run_cli("point", str(d / "nope.toml"), "--json", str(d / "x.json"))[::2], "no such file")
+    one_line_error(*run_cli("point", str(sweep), "--where", "K_p=400")[::2], "-o POINT.png and/or --json")
+    one_line_error(*run_cli("point", str(d / "nope.toml"), "--json", str(d / "x.json"))[::2], "no such file")
     assert not (d / "x.json").exists()
 
 
