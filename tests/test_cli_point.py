@@ -65,7 +65,12 @@ def test_json_and_figure_from_an_atlas_match_the_atlas(files):
                 if want.dtype.kind in "bu":
                     assert bool(got) == bool(want), k
                 else:
-                    np.testing.assert_allclose(got, want, rtol=1e-12, err_msg=k)
+                    # where a peak is reached is ill-conditioned (f' = 0 there: a
+                    # rounding-level change of f moves x by ~sqrt of it), and the
+                    # point command and the sweep engine compile different batch
+                    # programs: 3e-9 apart seen; every other value agrees to 1e-12
+                    rtol = 1e-7 if k.endswith("peak_frequency") else 1e-12
+                    np.testing.assert_allclose(got, want, rtol=rtol, err_msg=k)
     assert set(doc["metrics"]["time"]) >= {"overshoot", "settling_time", "iae"}
 
 

@@ -261,7 +261,11 @@ def test_pade_coefficients_and_realisation_against_the_series_condition(n):
     assert A0.shape == (n, n) and np.max(np.abs(A0)) < 10.0 * n * n  # moderate entries (no (2N)!/N!)
     x = np.concatenate([1j * np.geomspace(1e-3, 1e3, 200), np.geomspace(1e-3, 1e3, 50) * np.exp(0.7j)])
     got = np.array([C0 @ np.linalg.solve(xi * np.eye(n) - A0, B0) + D0 for xi in x])
-    np.testing.assert_allclose(got, _pade_value(n, x), rtol=1e-13, atol=0)
+    # atol: C (xI - A)^-1 B + D sums terms of modulus ~1 (D = (-1)^n), whose
+    # rounding is absolute; off the axis at |x| >~ 10 the transfer falls to
+    # ~1e-3 and that rounding is above 1e-13 of it (1.2e-13 seen for n = 6
+    # on an AMD EPYC with numpy 2.4's LAPACK)
+    np.testing.assert_allclose(got, _pade_value(n, x), rtol=1e-13, atol=1e-15)
     # all-pass: unit gain on the imaginary axis; poles in the left half plane
     np.testing.assert_allclose(np.abs(got[:200]), 1.0, rtol=1e-14)
     assert np.max(np.linalg.eigvals(A0).real) < 0

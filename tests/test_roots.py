@@ -2,6 +2,7 @@
 
 import jax
 import jax.numpy as jnp
+import mpmath
 import numpy as np
 import pytest
 from helpers import RTOL_ROOT, log_uniform, match_roots, rel_root_error
@@ -166,9 +167,13 @@ def test_vectorisable_elementary_functions():
     x = 10.0 ** rng.uniform(-300, 300, 20000) * rng.choice([-1.0, 1.0], 20000)
     x = np.concatenate([x, [0.0, np.inf, -np.inf, 1.0, -8.0, 27.0]])
     got = np.asarray(_cbrt(jnp.asarray(x)))
-    ref = np.cbrt(x)
-    fin = np.isfinite(ref) & (ref != 0)
-    assert np.max(np.abs(got[fin] / ref[fin] - 1.0)) < 4e-16
+    # the reference: 40-digit mpmath, not np.cbrt (numpy 2.4's SIMD cbrt is
+    # off by up to 4.8e-16 relative on an AMD EPYC; ours measured 1.4e-16)
+    mpmath.mp.dps = 40
+    fin = np.isfinite(x) & (x != 0)
+    exact = [mpmath.cbrt(abs(mpmath.mpf(v))) * int(np.sign(v)) for v in x[fin]]
+    err = [float(abs(mpmath.mpf(g) / r - 1)) for g, r in zip(got[fin], exact)]
+    assert max(err) < 2.5e-16  # just above one ulp of the result (2.2e-16)
     assert got[-6] == 0.0 and got[-5] == np.inf and got[-4] == -np.inf
     c = np.concatenate(
         [np.linspace(-1, 1, 20001), -1 + np.geomspace(1e-16, 1e-2, 500), 1 - np.geomspace(1e-16, 1e-2, 500)]

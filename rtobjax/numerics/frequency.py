@@ -126,60 +126,63 @@ def _stationary(num, den):
 def _max_ratio(num, den, lim, found, h):
     """``(max f, argmax x)`` of ``f(x) = |num(jw)|^2 / |den(jw)|^2`` over
     ``x = w^2 >= 0``, with ``lim`` the value as ``x -> inf``: f at ``x = 0``,
-    at the stationary points ``found`` (``(x, ok)`` lists, roots of ``h``) and
-    ``lim``. Each stationary point is first polished by two Newton steps on
-    ``A' B - A B'`` formed from the even and odd parts (its derivative from
-    ``h``), a step kept only where it raises ``f``: near a sharp resonance
-    the roots of ``h`` cluster and lose digits, and ``f`` there is steep."""
+    at the stationary points ``found`` (``(x, ok)``, (m,) arrays, roots of
+    ``h``) and ``lim``. Each stationary point is first polished by two Newton
+    steps on ``A' B - A B'`` formed from the even and odd parts (its
+    derivative from ``h``), a step kept only where it raises ``f``: near a
+    sharp resonance the roots of ``h`` cluster and lose digits, and ``f``
+    there is steep. All candidates are handled as one (m,) array (one
+    program for all of them, not m unrolled copies: the compile time)."""
     dh = deriv(h)
+    x, ok = found
 
     def f_at(x):
         a, da = mag2_at(num, x)
         b, db = mag2_at(den, x)
         return a / b, da * b - a * db
 
-    best = f_at(0.0 * num[0])[0]
-    best = jnp.where(jnp.isfinite(best), best, -jnp.inf)
-    arg = jnp.zeros_like(best)
-    for x, ok in zip(*found):
-        f, g = f_at(x)
-        for _ in range(2):
-            slope = polyval_d(dh, x)[0]
-            x1 = x - g / jnp.where(slope != 0, slope, 1.0)
-            f1, g1 = f_at(x1)
-            take = (slope != 0) & (x1 > 0) & jnp.isfinite(f1) & (f1 >= f)
-            x, f, g = jnp.where(take, x1, x), jnp.where(take, f1, f), jnp.where(take, g1, g)
-        # a root of a high-degree h near a sharp resonance can be off by more
-        # than Newton on the expanded h' mends: where f' changes sign from +
-        # to - across x (1 +- BRACKET), Illinois false position on the
-        # accurately formed f' (each value kept only where f rises)
-        lo, hi = x * (1 - BRACKET), x * (1 + BRACKET)
-        glo, ghi = f_at(lo)[1], f_at(hi)[1]
-        inside = (glo > 0) & (ghi < 0)
+    f0 = f_at(0.0 * num[0])[0]
+    f0 = jnp.where(jnp.isfinite(f0), f0, -jnp.inf)
+    f, g = f_at(x)
+    for _ in range(2):
+        slope = polyval_d(dh, x)[0]
+        x1 = x - g / jnp.where(slope != 0, slope, 1.0)
+        f1, g1 = f_at(x1)
+        take = (slope != 0) & (x1 > 0) & jnp.isfinite(f1) & (f1 >= f)
+        x, f, g = jnp.where(take, x1, x), jnp.where(take, f1, f), jnp.where(take, g1, g)
+    # a root of a high-degree h near a sharp resonance can be off by more
+    # than Newton on the expanded h' mends: where f' changes sign from + to -
+    # across x (1 +- BRACKET), Illinois false position on the accurately
+    # formed f' (each value kept only where f rises)
+    lo, hi = x * (1 - BRACKET), x * (1 + BRACKET)
+    glo, ghi = f_at(lo)[1], f_at(hi)[1]
+    inside = (glo > 0) & (ghi < 0)
 
-        def step(_, c, inside=inside):
-            lo, hi, glo, ghi, x, f = c
-            xm = (lo * ghi - hi * glo) / jnp.where(ghi != glo, ghi - glo, 1.0)
-            xm = jnp.clip(xm, jnp.minimum(lo, hi), jnp.maximum(lo, hi))
-            fm, gm = f_at(xm)
-            right = gm < 0  # the maximum lies left of xm
-            hi, ghi, glo = jnp.where(right, xm, hi), jnp.where(right, gm, ghi), jnp.where(right, 0.5 * glo, glo)
-            lo, glo, ghi = jnp.where(right, lo, xm), jnp.where(right, glo, gm), jnp.where(right, ghi, 0.5 * ghi)
-            take = inside & jnp.isfinite(fm) & (fm > f)
-            return lo, hi, glo, ghi, jnp.where(take, xm, x), jnp.where(take, fm, f)
+    def step(_, c):
+        lo, hi, glo, ghi, x, f = c
+        xm = (lo * ghi - hi * glo) / jnp.where(ghi != glo, ghi - glo, 1.0)
+        xm = jnp.clip(xm, jnp.minimum(lo, hi), jnp.maximum(lo, hi))
+        fm, gm = f_at(xm)
+        right = gm < 0  # the maximum lies left of xm
+        hi, ghi, glo = jnp.where(right, xm, hi), jnp.where(right, gm, ghi), jnp.where(right, 0.5 * glo, glo)
+        lo, glo, ghi = jnp.where(right, lo, xm), jnp.where(right, glo, gm), jnp.where(right, ghi, 0.5 * ghi)
+        take = inside & jnp.isfinite(fm) & (fm > f)
+        return lo, hi, glo, ghi, jnp.where(take, xm, x), jnp.where(take, fm, f)
 
-        # a loop, not unrolled: 12 steps x every stationary point would multiply the compile time
-        x, f = lax.fori_loop(0, ILLINOIS_STEPS, step, (lo, hi, glo, ghi, x, f))[4:]
-        better = ok & jnp.isfinite(f) & (f > best)
-        best, arg = jnp.where(better, f, best), jnp.where(better, x, arg)
+    x, f = lax.fori_loop(0, ILLINOIS_STEPS, step, (lo, hi, glo, ghi, x, f))[4:]
+    # the first largest candidate, taken where it beats f(0) (ties keep 0)
+    fc = jnp.where(ok & jnp.isfinite(f), f, -jnp.inf)
+    i = jnp.argmax(fc)
+    best = jnp.where(fc[i] > f0, fc[i], f0)
+    arg = jnp.where(fc[i] > f0, x[i], jnp.zeros_like(f0))
     better = jnp.isfinite(lim) & (lim > best)
     return jnp.where(better, lim, best), jnp.where(better, jnp.inf, arg)
 
 
 def _crossings(terms, found):
-    """Polish candidate roots ``found`` (``(x, ok)`` lists) of ``g(x) = sum_i
-    t_i |c_i(jw)|^2`` (``terms``: ``(t_i, c_i)``) by two Newton steps and keep
-    those whose residual is below ``RESIDUAL_RTOL`` of ``sum |t_i| |c_i|^2``."""
+    """Polish candidate roots ``found`` (``(x, ok)``, (m,) arrays) of ``g(x) =
+    sum_i t_i |c_i(jw)|^2`` (``terms``: ``(t_i, c_i)``) by two Newton steps and
+    keep those whose residual is below ``RESIDUAL_RTOL`` of ``sum |t_i| |c_i|^2``."""
 
     def g(x):
         v = dv = scale = 0.0
@@ -188,17 +191,14 @@ def _crossings(terms, found):
             v, dv, scale = v + t * m, dv + t * dm, scale + jnp.abs(t) * m
         return v, dv, scale
 
-    out, kept = [], []
-    for x, ok in zip(*found):
-        for _ in range(2):
-            v, dv, _s = g(x)
-            dx = v / jnp.where(dv != 0, dv, 1.0)
-            take = (dv != 0) & jnp.isfinite(dx) & (jnp.abs(dx) <= 0.5 * x)
-            x = jnp.where(take, x - dx, x)
-        v, _d, scale = g(x)
-        out.append(x)
-        kept.append(ok & (jnp.abs(v) <= RESIDUAL_RTOL * scale))
-    return out, kept
+    x, ok = found
+    for _ in range(2):
+        v, dv, _s = g(x)
+        dx = v / jnp.where(dv != 0, dv, 1.0)
+        take = (dv != 0) & jnp.isfinite(dx) & (jnp.abs(dx) <= 0.5 * x)
+        x = jnp.where(take, x - dx, x)
+    v, _d, scale = g(x)
+    return x, ok & (jnp.abs(v) <= RESIDUAL_RTOL * scale)
 
 
 def _solve_all(polys):
@@ -225,18 +225,15 @@ def _solve_all(polys):
 
 
 def _real_positive(r, real_tol=None):
-    """``(x, ok)`` lists from roots ``r = (re, im)``: ``Re x > 0`` and finite,
-    and ``|Im x| <= real_tol Re x`` unless ``real_tol`` is None (maxima, where
-    every real part is a point of the axis; see the module docstring)."""
+    """``(x, ok)``, (m,) arrays, from roots ``r = (re, im)``: ``Re x > 0`` and
+    finite, and ``|Im x| <= real_tol Re x`` unless ``real_tol`` is None
+    (maxima, where every real part is a point of the axis; see the module
+    docstring); ``x`` is 1 where not ``ok``."""
     re, im = r
-    xs, oks = [], []
-    for k in range(re.shape[-1]):
-        ok = (re[k] > 0) & jnp.isfinite(re[k])
-        if real_tol is not None:
-            ok = ok & (jnp.abs(im[k]) <= real_tol * re[k])
-        xs.append(jnp.where(ok, re[k], 1.0))
-        oks.append(ok)
-    return xs, oks
+    ok = (re > 0) & jnp.isfinite(re)
+    if real_tol is not None:
+        ok = ok & (jnp.abs(im) <= real_tol * re)
+    return jnp.where(ok, re, 1.0), ok
 
 
 class _Resp(NamedTuple):
@@ -258,10 +255,8 @@ def _response_polys(num, den, e):
 
 
 def _response_finish(r: _Resp, sigma, level_roots, stat_roots) -> Response:
-    xs, oks = _crossings([(1.0, r.N), (-r.h2, r.D)], _real_positive(level_roots, REAL_TOL))
-    xb = jnp.asarray(jnp.inf, r.D.dtype)
-    for x, ok in zip(xs, oks):
-        xb = jnp.where(ok & (x < xb), x, xb)
+    x, ok = _crossings([(1.0, r.N), (-r.h2, r.D)], _real_positive(level_roots, REAL_TOL))
+    xb = jnp.min(jnp.where(ok, x, jnp.inf))
     defined = jnp.isfinite(r.t0) & (r.t0 != 0)
     bw = jnp.where(defined, jnp.sqrt(xb) * sigma, jnp.nan)
     peak2, xp = _max_ratio(r.N, r.D, (r.N[0] / r.D[0]) ** 2, _real_positive(stat_roots), r.stat)
@@ -278,38 +273,40 @@ def _margin_finish(P, Q, k, sigma, r_roots, gain_roots, stat_roots, stat) -> Mar
     n = P.shape[-1] - 1
     dt = P.dtype
     inf = jnp.asarray(jnp.inf, dt)
-    # phase crossovers: K_i > 0 at which P + K_i Q has a root j w_i; factor K_i / k
-    gm, xpc = inf, jnp.asarray(jnp.nan, dt)
-    # w = 0 and w = inf: the constant or the leading coefficient through zero
-    ends = [(-P[i] / jnp.where(Q[i] != 0, Q[i], 1.0), Q[i] != 0, x) for i, x in ((n, 0.0), (0, jnp.inf))]
+    # phase crossovers: K_i > 0 at which P + K_i Q has a root j w_i; factor K_i / k.
+    # Candidates: w = 0 and w = inf (the constant or the leading coefficient
+    # through zero), then the positive real roots of R
     (pe, po), (qe, qo) = even_odd(P), even_odd(Q)
-    found = []
-    for x, kk, ok in zip(*jw_crossings(P, Q, r_roots)):
-        # jw_crossings admits near-real roots generously (right for the gain
-        # limit's intervals, wrong here): keep a crossing only where
-        # P(jw) + K_i Q(jw) = 0 holds to RESIDUAL_RTOL
-        vpe, vpo, vqe, vqo = (polyval_d(cs, x)[0] for cs in (pe, po, qe, qo))
-        res = jnp.abs(vpe + kk * vqe) + jnp.abs(vpo + kk * vqo)
-        scale = jnp.abs(vpe) + jnp.abs(kk * vqe) + jnp.abs(vpo) + jnp.abs(kk * vqo)
-        found.append((kk, ok & (res <= RESIDUAL_RTOL * scale), x))
-    for kk, ok, x in ends + found:
-        f = kk / k
-        better = ok & jnp.isfinite(f) & (f > 1) & (f < gm)
-        gm, xpc = jnp.where(better, f, gm), jnp.where(better, x, xpc)
+    xs, ks, oks = (jnp.stack(v) for v in jw_crossings(P, Q, r_roots))
+    # jw_crossings admits near-real roots generously (right for the gain
+    # limit's intervals, wrong here): keep a crossing only where
+    # P(jw) + K_i Q(jw) = 0 holds to RESIDUAL_RTOL
+    vpe, vpo, vqe, vqo = (polyval_d(cs, xs)[0] for cs in (pe, po, qe, qo))
+    res = jnp.abs(vpe + ks * vqe) + jnp.abs(vpo + ks * vqo)
+    scale = jnp.abs(vpe) + jnp.abs(ks * vqe) + jnp.abs(vpo) + jnp.abs(ks * vqo)
+    oks = oks & (res <= RESIDUAL_RTOL * scale)
+    ends_k = jnp.stack([-P[i] / jnp.where(Q[i] != 0, Q[i], 1.0) for i in (n, 0)])
+    ends_ok = jnp.stack([Q[n] != 0, Q[0] != 0])
+    f = jnp.concatenate([ends_k, ks]) / k
+    ok = jnp.concatenate([ends_ok, oks]) & jnp.isfinite(f) & (f > 1)
+    x = jnp.concatenate([jnp.asarray([0.0, jnp.inf], dt), xs])
+    fc = jnp.where(ok, f, inf)
+    i = jnp.argmin(fc)  # the least factor; ties: the first candidate
+    gm, xpc = fc[i], jnp.where(ok[i], x[i], jnp.nan)
     # gain crossovers |k Q| = |P|
-    xs, oks = _crossings([(k * k, Q), (-1.0, P)], _real_positive(gain_roots, REAL_TOL))
-    pm, xgc, dm = inf, jnp.asarray(jnp.nan, dt), inf
-    for x, ok in zip(xs, oks):
-        w = jnp.sqrt(x)
-        vpe, vpo, vqe, vqo = (polyval_d(cs, x)[0] for cs in (pe, po, qe, qo))
-        # arg L = arg(Q conj P), Q(jw) = qe + j w qo
-        re = vqe * vpe + x * vqo * vpo
-        im = w * (vqo * vpe - vqe * vpo)
-        pm_i = jnp.remainder(jnp.degrees(jnp.arctan2(im, re)), 360.0) - 180.0
-        dm_i = jnp.radians(jnp.remainder(pm_i, 360.0)) / (w * sigma)
-        better = ok & (jnp.abs(pm_i) < jnp.abs(pm))
-        pm, xgc = jnp.where(better, pm_i, pm), jnp.where(better, x, xgc)
-        dm = jnp.where(ok & (dm_i < dm), dm_i, dm)
+    x, ok = _crossings([(k * k, Q), (-1.0, P)], _real_positive(gain_roots, REAL_TOL))
+    w = jnp.sqrt(x)
+    vpe, vpo, vqe, vqo = (polyval_d(cs, x)[0] for cs in (pe, po, qe, qo))
+    # arg L = arg(Q conj P), Q(jw) = qe + j w qo
+    re = vqe * vpe + x * vqo * vpo
+    im = w * (vqo * vpe - vqe * vpo)
+    pm_i = jnp.remainder(jnp.degrees(jnp.arctan2(im, re)), 360.0) - 180.0
+    dm_i = jnp.radians(jnp.remainder(pm_i, 360.0)) / (w * sigma)
+    a = jnp.where(ok & (jnp.abs(pm_i) < inf), jnp.abs(pm_i), inf)
+    i = jnp.argmin(a)  # the smallest |PM|; ties: the first crossover
+    pm = jnp.where(a[i] < inf, pm_i[i], inf)
+    xgc = jnp.where(a[i] < inf, x[i], jnp.nan)
+    dm = jnp.min(jnp.where(ok & (dm_i < inf), dm_i, inf))
     c = P + k * Q
     ms2, xms = _max_ratio(P, c, (P[0] / c[0]) ** 2, _real_positive(stat_roots), stat)
     return Margins(gm, jnp.sqrt(xpc) * sigma, pm, jnp.sqrt(xgc) * sigma, dm, jnp.sqrt(ms2), jnp.sqrt(xms) * sigma)
