@@ -276,6 +276,8 @@ def test_claims_match_independent_eigenvalues(small_atlases):
         "stiff_gd_near_gr": _band_verdict(allsl, lambda k: k >= math.sqrt(1e5), "g_d ~ g_r"),
         "equal_cutoffs": G.SUPPORTED if sum(int((~d).sum()) for d in diag) else G.CONTRADICTED,
         "f1_sufficient": G.CONTRADICTED if n_false else G.SUPPORTED,
+        # these atlases have no frequency group (tests/test_performance_figures.py judges one that has)
+        "bandwidth_below_gr": G.NOT_TESTABLE,
     }
     got = {c.id: c.verdict for c in g.claims}
     assert got == expect

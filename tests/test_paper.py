@@ -53,6 +53,9 @@ def test_paper_job_reduced(tmp_path):
         "fig8c.png",
         "fig9.png",
         "summary_fractions.png",
+        "fig4_soft_bandwidth.png",
+        "fig4_soft_margins.png",
+        "pareto.png",
     ):
         assert want in imgs
     for name in imgs:
@@ -68,6 +71,19 @@ def test_paper_job_reduced(tmp_path):
     for i, row in enumerate(f"| ({c}) |" for c in "abcdef"):
         line = next(ln for ln in text.splitlines() if ln.startswith(row))
         assert f"{100 * false.ravel()[i]:.1f} %" in line
+    # bandwidth and margins: the nominal's numbers in the report are the atlas's at (300, 300)'s grid point
+    with rtobjax.open_atlas(out / "atlases" / "fig4_soft.h5") as a:
+        i = int(np.argmin(np.abs(np.log(a.axes["g_d"] / 300))))
+        bw, gm = a["force_bandwidth"][:, :, i, i], a["gain_margin"][:, :, i, i]
+        stable_nom = a["stable"][:, :, i, i]
+    sec = text[text.index("## Bandwidth and margins") : text.index("## Figs. 8 and 9")]
+    for k, row in enumerate(f"| ({c}) |" for c in "abcdef"):
+        line = next(ln for ln in sec.splitlines() if ln.startswith(row))
+        if stable_nom.ravel()[k]:
+            assert f"| {bw.ravel()[k]:.3g}, {gm.ravel()[k]:.3g}," in line
+        else:
+            assert "| unstable |" in line
+    assert f"is stable in {int(stable_nom.sum())} and" in sec
     # Figs. 8/9: each run's verdict from its poles in the report
     assert "K_p = 3000: unstable although f1 > 0" in text
     assert "Fig. 9" in text and "g_d = g_r = 300 (nominal): unstable" in text

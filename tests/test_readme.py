@@ -71,9 +71,17 @@ def _large_atlas_is_whole(scratch: Path):
         assert f["stable"].shape == (4, 4, 4, 4, 4, 4)
 
 
-_PAPER_OUT = ("REPORT.md", "GUIDELINES.md", "guidelines.json", "summary_fractions.png", "fig8a.png", "fig9.png")
+_PAPER_OUT = (
+    "REPORT.md",
+    "GUIDELINES.md",
+    "guidelines.json",
+    "summary_fractions.png",
+    "fig8a.png",
+    "fig9.png",
+    "pareto.png",
+)
 _PAPER_KEYS = ("fig4_soft", "fig5_medium", "fig6_hard", "fig7_hardest")
-_PAPER_FIGS = [f"{k}_{v}.png" for k in _PAPER_KEYS for v in ("paper", "truth", "maps")]
+_PAPER_FIGS = [f"{k}_{v}.png" for k in _PAPER_KEYS for v in ("paper", "truth", "maps", "bandwidth", "margins")]
 _PAPER_ATLASES = [f"atlases/{k}.h5" for k in _PAPER_KEYS]
 
 #: every command of the README's ```bash blocks (comments dropped, `&&` chains split) -> how it is run

@@ -140,6 +140,6 @@ def test_wheel_runs_the_paper_job(tmp_path):
     with h5py.File(out / "atlases" / "fig4_soft.h5", "r") as h:
         source, text = (_str(h.attrs[k]) for k in ("sweep_source", "sweep_text"))
     assert Path(source).name == "paper_fig4_soft.toml", source
-    assert text == paper.paper_sweep("paper_fig4_soft.toml", grid=11).text
+    assert text == paper.paper_sweep("paper_fig4_soft.toml", grid=11, frequency=True).text
     assert not list(elsewhere.iterdir()), "the job wrote into its working folder"
     print(f"wheel test: {time.perf_counter() - t0:.1f} s, of which rtobjax paper --grid 11: {t_paper:.1f} s")

@@ -49,8 +49,12 @@ def _block_kernel(point, backend: str):
 
 
 def _by_blocks(point, flat):
-    """``vmap(point)`` over the (N,) fields of ``flat`` (0-d fields shared), in
-    blocks of a fixed size, the last one padded by repeating its last point."""
+    """``vmap(point)`` over the (N,) fields of ``flat`` in blocks of a fixed
+    size, the last one padded by repeating its last point. 0-d fields are
+    broadcast to the block too: one compiled kernel per loop and function,
+    whichever fields vary (the generic kernels take tens of seconds to
+    compile; JAX's persistent cache then serves it to every later call and
+    process)."""
     backend = jax.default_backend()
     block = BLOCK if backend == "cpu" else GPU_BLOCK
     n = next(x.shape[0] for x in flat if x.ndim)
@@ -61,7 +65,7 @@ def _by_blocks(point, flat):
 
         def cut(x, start=start, stop=stop):
             if not x.ndim:
-                return x
+                return jnp.broadcast_to(x, (block,))
             x = x[start:stop]
             return (
                 jnp.concatenate([x, jnp.broadcast_to(x[-1:], (block - (stop - start),))]) if stop - start < block else x

@@ -34,6 +34,11 @@ from rtobjax.errors import InputError
 @click.option("--min-gain-margin", type=float, default=6.0, show_default=True, help="Performance requirement [dB].")
 @click.option("--min-phase-margin", type=float, default=45.0, show_default=True, help="Performance requirement [deg].")
 @click.option("--max-sensitivity-peak", type=float, default=2.0, show_default=True, help="Performance requirement: Ms.")
+@click.option(
+    "--pareto-plot",
+    metavar="OUT.png",
+    help="Draw the Pareto fronts of force bandwidth vs gain margin (atlases with the frequency group).",
+)
 def guidelines_cmd(
     atlas_files,
     md_out,
@@ -45,6 +50,7 @@ def guidelines_cmd(
     min_gain_margin,
     min_phase_margin,
     max_sensitivity_peak,
+    pareto_plot,
 ):
     """Design guidelines per slice, robust regions and the paper's claims checked."""
     from rtobjax.reports.guidelines import guidelines, to_markdown
@@ -66,7 +72,7 @@ def guidelines_cmd(
         "min_phase_margin": min_phase_margin,
         "max_sensitivity_peak": max_sensitivity_peak,
     }
-    for opt, path in (("--output", md_out), ("--json", json_out)):
+    for opt, path in (("--output", md_out), ("--json", json_out), ("--pareto-plot", pareto_plot)):
         if path is not None:
             check_writable(path, opt)
     if md_out is not None and json_out is not None and Path(md_out).resolve() == Path(json_out).resolve():
@@ -85,12 +91,20 @@ def guidelines_cmd(
         )
         md = to_markdown(g)
         js = g.to_json() if json_out else None
+        fig = _pareto(g) if pareto_plot else None
     finally:
         for a in opened:
             a.close()
-    for opt, path in (("--json", json_out), ("--output", md_out)):
+    for opt, path in (("--json", json_out), ("--output", md_out), ("--pareto-plot", pareto_plot)):
         if path:
             make_parent(path, opt)
+    if fig is not None:
+        from rtobjax.atomic import atomic_output
+        from rtobjax.reports import plots
+
+        with atomic_output(Path(pareto_plot)) as tmp:
+            plots.save(fig, tmp)
+        wrote(pareto_plot)
     if json_out:
         write_text_atomic(json_out, js + "\n")
         wrote(json_out)
@@ -99,3 +113,20 @@ def guidelines_cmd(
         wrote(md_out)
     else:
         click.echo(safe(md), nl=False)
+
+
+def _pareto(g):
+    """The Pareto-front figure of guidelines ``g``: one panel per atlas, a
+    line per slice (InputError when no slice has the frequency group)."""
+    from rtobjax.reports.performance_figures import pareto_figure
+
+    groups = {}
+    for s in g.slices:
+        if s.performance is None:
+            continue
+        fixed = ", ".join(f"{k} = {s.params[k]:g}" for k in s.index)
+        pts = [(p["force_bandwidth"], p["gain_margin"]) for p in s.performance["pareto"]]
+        groups.setdefault(Path(s.atlas).name, []).append({"label": fixed or "all", "points": pts, "nominal": None})
+    if not groups:
+        raise InputError("--pareto-plot: no atlas has the frequency group (force bandwidth, margins)")
+    return pareto_figure(list(groups.items()), size_px=(max(900, 600 * len(groups)), 700))

@@ -83,6 +83,13 @@ Verdicts: ``supported``, ``partly supported``, ``contradicted``,
 6. *f1 > 0 implies stability.* Counterexamples: paper-stable, unstable, not
    marginal. Contradicted: >= 1; supported: none among >= 1 paper-stable
    points; not testable: no ``stable_paper`` metric or no paper-stable point.
+7. *The force bandwidth is bounded by the RTOB cut-off g_r* (the paper and
+   its ref. [12]). Stable, non-marginal points with a finite force bandwidth
+   (atlases with the ``frequency`` group). Supported: ``force_bandwidth <=
+   g_r`` at every one; partly supported: at >= 50 %; contradicted: at
+   fewer; not testable: no frequency group. The evidence gives, per slice,
+   the median slopes ``d log(bandwidth) / d log(g_r)`` and ``/ d log(g_d)``
+   between grid neighbours: how the bandwidth depends on each cut-off.
 """
 
 from __future__ import annotations
@@ -177,6 +184,7 @@ class SliceResult:
     _valid: np.ndarray | None = field(default=None, repr=False)
     _g_d: np.ndarray | None = field(default=None, repr=False)
     _g_r: np.ndarray | None = field(default=None, repr=False)
+    _bw: np.ndarray | None = field(default=None, repr=False)
 
     def design_key(self) -> tuple:
         return tuple(sorted((k, _key(v)) for k, v in self.params.items() if k not in UNCERTAIN_PARAMS))
@@ -517,6 +525,7 @@ def slice_guidelines(
                 _valid=valid,
                 _g_d=g_d,
                 _g_r=g_r,
+                _bw=pl["force_bandwidth"] if perf else None,
             )
         )
     return out
@@ -806,8 +815,74 @@ def _f1_claim(slices):
     return ClaimResult("f1_sufficient", text, v, rule, summ, ev)
 
 
+def _median_slope(lb, lg, axis):
+    """Median of ``d log(bw) / d log(g)`` between grid neighbours along
+    ``axis`` of the plane ``lb`` (log bandwidth, NaN where not defined)."""
+    d = np.diff(lb, axis=axis) / np.expand_dims(np.diff(lg), 1 - axis)
+    d = d[np.isfinite(d)]
+    return float(np.median(d)) if d.size else None
+
+
+def _bandwidth_claim(slices):
+    text = "The force bandwidth is bounded by the RTOB cut-off g_r (the paper; Katsura et al., IEEE TIE 2006)."
+    rule = (
+        "at stable, non-marginal points with a finite force bandwidth: supported if force_bandwidth <= g_r at "
+        "every one, partly supported if at >= 50 %, contradicted if at fewer; the evidence adds the largest "
+        "force_bandwidth/g_r and, per slice, the median slopes d log(bandwidth) / d log(g_r) and / d log(g_d) "
+        "between grid neighbours"
+    )
+    ss = [s for s in slices if s._bw is not None]
+    if not ss:
+        return ClaimResult("bandwidth_below_gr", text, NOT_TESTABLE, rule, "no frequency group", {})
+    tot = held = 0
+    worst = 0.0
+    rows = []
+    for s in ss:
+        ok = s._stable & ~s._marginal & np.isfinite(s._bw)
+        ratio = s._bw / s._g_r[None, :]
+        n, h = int(ok.sum()), int((ok & (ratio <= 1.0)).sum())
+        if not n:
+            continue
+        tot, held = tot + n, held + h
+        worst = max(worst, float(ratio[ok].max()))
+        lb = np.where(ok, np.log(np.where(ok, s._bw, 1.0)), np.nan)
+        rows.append(
+            {
+                "atlas": s.atlas,
+                "params": {x: s.params[x] for x in s.index},
+                "points": n,
+                "below_g_r": h,
+                "max_ratio": float(ratio[ok].max()),
+                "slope_g_r": _median_slope(lb, np.log(s._g_r), 1),
+                "slope_g_d": _median_slope(lb, np.log(s._g_d), 0),
+            }
+        )
+    if not tot:
+        return ClaimResult("bandwidth_below_gr", text, NOT_TESTABLE, rule, "no stable point has a bandwidth", {})
+    share = held / tot
+    v = SUPPORTED if held == tot else PARTLY if share >= 0.5 else CONTRADICTED
+    sr = [r["slope_g_r"] for r in rows if r["slope_g_r"] is not None]
+    sd = [r["slope_g_d"] for r in rows if r["slope_g_d"] is not None]
+    summ = (
+        f"force_bandwidth <= g_r at {held} of {tot} stable points ({100 * share:.1f} %), up to "
+        f"{worst:.3g} x g_r; median slope per slice d log(bw)/d log(g_r) {min(sr):.2f} .. {max(sr):.2f}, "
+        f"d log(bw)/d log(g_d) {min(sd):.2f} .. {max(sd):.2f}"
+        if sr and sd
+        else f"force_bandwidth <= g_r at {held} of {tot} stable points ({100 * share:.1f} %), up to {worst:.3g} x g_r"
+    )
+    return ClaimResult(
+        "bandwidth_below_gr",
+        text,
+        v,
+        rule,
+        summ,
+        {"points": tot, "below_g_r": held, "fraction": share, "max_ratio": worst, "slices": rows},
+    )
+
+
 def check_claims(slices: list[SliceResult]) -> list[ClaimResult]:
-    """The paper's six claims, judged on the slices of one or more atlases
+    """The paper's six claims, and the bandwidth claim (atlases with the
+    frequency group), judged on the slices of one or more atlases
     (rules in the module docstring)."""
     return [
         _monotone_claim(slices, "K_p", "kp_shrinks", "Stability regions shrink as K_p rises.", "K_p values"),
@@ -830,6 +905,7 @@ def check_claims(slices: list[SliceResult]) -> list[ClaimResult]:
         ),
         _equal_claim(slices),
         _f1_claim(slices),
+        _bandwidth_claim(slices),
     ]
 
 

@@ -6,7 +6,10 @@
 2. Draws, per environment, the paper's figure (3-D surfaces of f1 coloured by
    the paper's criterion), the truth beside it (coloured by full
    Routh-Hurwitz, f1 > 0 but unstable in red) and the top view of the truth
-   (2-D verdict maps), plus one summary chart over all environments.
+   (2-D verdict maps), plus one summary chart over all environments; from
+   the ``frequency`` group, maps of force bandwidth and gain margin with the
+   margin requirements outlined, and the Pareto fronts of force bandwidth vs
+   gain margin (:mod:`rtobjax.reports.performance_figures`).
 3. Simulates the time-domain scenarios of Figs. 8 and 9 with
    :func:`rtobjax.simulate.simulate` (continuous linear loop, exact
    first-order-hold discretisation) and draws them, each curve labelled with
@@ -42,6 +45,8 @@ from pathlib import Path
 import numpy as np
 
 from rtobjax.errors import InputError
+from rtobjax.reports import performance
+from rtobjax.reports import performance_figures as pf
 
 __all__ = [
     "ENVIRONMENTS",
@@ -106,9 +111,11 @@ def _grid(grid) -> int | None:
     return int(grid)
 
 
-def paper_sweep(filename: str, grid: int | None = None):
+def paper_sweep(filename: str, grid: int | None = None, frequency: bool = False):
     """The SweepSpec of a shipped paper sweep, its g_d/g_r point count set to
-    ``grid`` when given."""
+    ``grid`` when given, and the ``frequency`` group added to its metrics
+    when ``frequency`` (what :func:`run_paper` runs: the shipped files ask
+    for the stability group only, the quick sweep of the README)."""
     from rtobjax.sweeping.spec import parse_sweep
 
     root = _sweeps_dir()
@@ -121,6 +128,10 @@ def paper_sweep(filename: str, grid: int | None = None):
         text, n = pat.subn(lambda m: f"{m.group(1)}{grid}{m.group(3)}", text)
         if n != 2:
             raise InputError(f"{path}: expected geomspace g_d and g_r axes to resize, found {n}")
+    if frequency:
+        text, n = re.subn(r'^metrics = \["stability"\]', 'metrics = ["stability", "frequency"]', text, flags=re.M)
+        if n != 1:
+            raise InputError(f'{path}: expected the line metrics = ["stability"] to add the frequency group')
     return parse_sweep(text, source=str(path), default_name=Path(filename).stem)
 
 
@@ -329,7 +340,7 @@ def run_paper(
         if bad:
             raise InputError(f"only: unknown figure {bad[0]!r} (known: {', '.join(e[0] for e in ENVIRONMENTS)})")
         envs = [e for e in ENVIRONMENTS if e[0] in only or e[0] == "fig4_soft"]
-    specs = [(key, env, fig, paper_sweep(fname, grid)) for key, env, fname, fig in envs]
+    specs = [(key, env, fig, paper_sweep(fname, grid, frequency=True)) for key, env, fname, fig in envs]
     timings = {}
 
     # 1. sweeps
@@ -344,7 +355,7 @@ def run_paper(
     # 2. stability figures
     t0 = time.perf_counter()
     numbers = {}
-    n_fig = 3 * len(specs) + 1
+    n_fig = 5 * len(specs) + 2
     bar = _progress(progress, n_fig, "figures", unit="figures", compiling=None)
     done = 0
 
@@ -367,6 +378,22 @@ def run_paper(
     emit(_summary_figure(specs, numbers), "summary_fractions")
     timings["stability figures"] = time.perf_counter() - t0
 
+    # 2b. bandwidth and margins (the frequency group of the shipped sweep files)
+    t0 = time.perf_counter()
+    perf = {}
+    for key, _env, fig_name, _spec in specs:
+        with open_atlas(paths[key]) as a:
+            if not performance.available(a.metrics):
+                continue
+            perf[key] = pf.panel_performance(a)
+            emit(pf.bandwidth_figure(a, perf[key], title=f"{fig_name}: {_desc(a)}"), f"{key}_bandwidth")
+            emit(pf.margin_figure(a, perf[key], title=f"{fig_name}: {_desc(a)}"), f"{key}_margins")
+    if perf:
+        groups = [(f"{fig} ({env})", pf.paper_fronts(perf[k])) for k, env, fig, _s in specs if k in perf]
+        title = "Pareto fronts of force bandwidth vs gain margin over g_d x g_r (circles: nominal 300 rad/s)"
+        emit(pf.pareto_figure(groups, title), "pareto")
+    timings["performance figures"] = time.perf_counter() - t0
+
     # 3. time domain
     t0 = time.perf_counter()
     td = _time_domain_all(paths["fig4_soft"], out, pdf, progress)
@@ -384,7 +411,7 @@ def run_paper(
             (out / name).unlink(missing_ok=True)
     timings["guidelines"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
-    text = _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf)
+    text = _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf, perf)
     rep = out / "REPORT.md"
     rep.write_text(text)
     return rep
@@ -504,7 +531,7 @@ def _time_domain_all(fig4_path, out, pdf, progress):
     return td
 
 
-def _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf) -> str:
+def _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf, perf=None) -> str:
     from rtobjax import __version__
 
     ng = shape[-1] if shape else "?"
@@ -513,6 +540,7 @@ def _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf) -> str:
     L.append(
         f"Made by `rtobjax paper` (rtobjax {__version__}) in {timings['total']:.0f} s "
         f"(sweeps {timings['sweeps']:.0f} s, stability figures {timings['stability figures']:.0f} s, "
+        f"bandwidth and margin figures {timings.get('performance figures', 0):.0f} s, "
         f"time domain {timings['time domain']:.0f} s). Paper: *Study of Stability Variations in Reaction "
         "Torque Observer based Force Controllers*. Every number below is computed from the atlases in "
         "`atlases/` and the simulations of this run.\n"
@@ -593,6 +621,8 @@ def _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf) -> str:
                 f"at ({g[0]:.4g}, {g[1]:.4g}) |"
             )
         L.append("")
+    if perf:
+        L += _performance_section(specs, perf)
     L.append("## Figs. 8 and 9: time domain\n")
     L.append(
         f"Continuous linear loop (`rtobjax.simulate.simulate`, exact "
@@ -632,6 +662,89 @@ def _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf) -> str:
         "-o sa.png`.\n"
     )
     return "\n".join(L)
+
+
+def _g(v) -> str:
+    return "inf" if v == float("inf") else f"{v:.3g}"
+
+
+def _performance_section(specs, perf) -> list[str]:
+    """REPORT lines: where the nominal design sits on the bandwidth/margin
+    trade-off of each panel (numbers from pf.panel_performance)."""
+    lim = performance.DEFAULTS
+    L = ["## Bandwidth and margins: how good the stable designs are\n"]
+    L.append(
+        "From the `frequency` group of the same atlases (`rtobjax.frequency`): the force bandwidth is the "
+        "-3 dB frequency of tau_env/tau_cmd (Katsura et al., IEEE TIE 2006); the margins are those of the "
+        "force loop broken at K_p (`L = K_p Q/P`), so `K_p 10^(GM/20)` is the first unstable gain. "
+        f"*Meets the margins*: {performance.requirement_text(lim)} (the defaults of `rtobjax guidelines`). "
+        "The nominal design is the grid point nearest g_d = g_r = 300 rad/s. *Best with no worse margins*: "
+        "the largest force bandwidth in the panel among points whose gain and phase margins are at least, "
+        "and Ms at most, the nominal's.\n"
+    )
+    rows = [(k, pp) for k, *_ in specs if k in perf for pp in perf[k]]
+    stable = [pp for _k, pp in rows if pp["nominal"]["stable"]]
+    meets = [pp for pp in stable if pp["nominal"]["meets"]]
+    dom = [pp for pp in stable if pp["nominal"]["dominated"]]
+    gains = [pp["best_no_worse"]["force_bandwidth"] / pp["nominal"]["force_bandwidth"] for pp in stable]
+    lo_kp = [pp for pp in stable if pp["K_p"] == min(r["K_p"] for _k, r in rows)]
+    L.append(
+        f"**Where the paper's nominal design sits.** Of the {len(rows)} panels of Figs. 4-7, the nominal "
+        f"g_d = g_r = 300 rad/s is stable in {len(stable)} and meets the margins in {len(meets)}. In {len(dom)} "
+        f"of the {len(stable)} panels where it is stable it is not on the Pareto front of force bandwidth vs "
+        "gain margin: another cut-off pair has at least its bandwidth and its gain margin, one of them larger."
+        + (
+            f" Keeping every margin no worse than the nominal's, the best pair of the panel raises the force "
+            f"bandwidth by a factor of {np.median(gains):.3g} (median over those panels; "
+            f"{min(gains):.3g} .. {max(gains):.3g}); the nominal's own gain margin there is "
+            f"{_g(min(pp['nominal']['gain_margin'] for pp in stable))} .. "
+            f"{_g(max(pp['nominal']['gain_margin'] for pp in stable))} dB."
+            if stable
+            else ""
+        )
+        + (
+            f" At K_p = {lo_kp[0]['K_p']:g} the force loop is slow whatever the cut-offs (nominal "
+            f"{_g(min(pp['nominal']['force_bandwidth'] for pp in lo_kp))} .. "
+            f"{_g(max(pp['nominal']['force_bandwidth'] for pp in lo_kp))} rad/s)."
+            if lo_kp
+            else ""
+        )
+        + "\n"
+    )
+    L.append("![Pareto fronts](pareto.png)\n")
+    for key, env, fig_name, _spec in specs:
+        if key not in perf:
+            continue
+        L.append(f"### {fig_name}: {env} environment\n")
+        L.append(
+            f"| force bandwidth | gain margin |\n|---|---|\n"
+            f"| ![{key} bandwidth]({key}_bandwidth.png) | ![{key} margins]({key}_margins.png) |\n"
+        )
+        L.append(
+            "| panel | J [kg m^2] | K_p | nominal: bandwidth [rad/s], GM [dB], PM [deg], Ms | meets the margins | "
+            "best meeting the margins (g_d, g_r): bandwidth, GM | best with no worse margins: bandwidth (x nominal) |"
+        )
+        L.append("|---|---|---|---|---|---|---|")
+        for i, pp in enumerate(perf[key]):
+            n, b, w = pp["nominal"], pp["best"], pp["best_no_worse"]
+            nom = (
+                f"{_g(n['force_bandwidth'])}, {_g(n['gain_margin'])}, {_g(n['phase_margin'])}, "
+                f"{_g(n['sensitivity_peak'])}"
+                if n["stable"]
+                else "unstable"
+            )
+            best = (
+                f"({b['g_d']:.4g}, {b['g_r']:.4g}): {_g(b['force_bandwidth'])}, {_g(b['gain_margin'])}"
+                if b is not None
+                else "none"
+            )
+            nw = f"{_g(w['force_bandwidth'])} ({w['force_bandwidth'] / n['force_bandwidth']:.3g}x)" if w else "n/a"
+            L.append(
+                f"| ({'abcdef'[i]}) | {pp['J']:g} | {pp['K_p']:g} | {nom} | {'yes' if n['meets'] else 'no'} | "
+                f"{best} | {nw} |"
+            )
+        L.append("")
+    return L
 
 
 def _desc(atlas) -> str:
