@@ -75,6 +75,10 @@ def _run(cmd, **kw):
     return r
 
 
+# slow: 90-110 s on 2 cores since the paper job draws the frequency group
+# (compiles and 9 more figures); tests/test_paper.py and the README's paper
+# command run the job on every default run, this adds the non-editable install
+@pytest.mark.slow
 def test_wheel_runs_the_paper_job(tmp_path):
     t0 = time.perf_counter()
     import setuptools

@@ -343,7 +343,7 @@ def pareto_figure(groups, title=None, size_px=(1800, 700), dpi=150):
             handles,
             labels,
             loc="outside lower center",
-            ncols=max(1, min(len(labels), size_px[0] // 300)),
+            ncols=max(1, min(len(labels), size_px[0] // 400)),
             fontsize="medium",
             frameon=False,
         )
