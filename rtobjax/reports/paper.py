@@ -654,7 +654,9 @@ def _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf, perf=None
     L.append("## Files\n")
     L.append(
         "`atlases/fig*.h5`: the four atlases (open with `rtobjax.open_atlas` or `rtobjax info`); "
-        "`*_paper.png`, `*_truth.png`, `*_maps.png`: Figs. 4-7; `fig8[abc].png`, `fig9.png`: time domain"
+        "`*_paper.png`, `*_truth.png`, `*_maps.png`: Figs. 4-7; "
+        + ("`*_bandwidth.png`, `*_margins.png`, `pareto.png`: bandwidth and margins; " if perf else "")
+        + "`fig8[abc].png`, `fig9.png`: time domain"
         + ("" if gl_err else "; `GUIDELINES.md`, `guidelines.json`: the design guidelines (`rtobjax guidelines`)")
         + ("; PDFs beside each PNG" if pdf else "")
         + ". Redraw any atlas with e.g. "
