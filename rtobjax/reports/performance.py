@@ -14,7 +14,15 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["METRICS", "DEFAULTS", "available", "requirement_text", "plane_performance", "pareto_front"]
+__all__ = [
+    "METRICS",
+    "DEFAULTS",
+    "available",
+    "requirement_text",
+    "meets_requirements",
+    "plane_performance",
+    "pareto_front",
+]
 
 #: the frequency metrics these guidelines read
 METRICS = ("force_bandwidth", "gain_margin", "phase_margin", "sensitivity_peak", "delay_margin")
@@ -30,6 +38,20 @@ def requirement_text(limits: dict[str, float]) -> str:
         f"stable, not marginal, gain margin >= {limits['min_gain_margin']:g} dB, "
         f"phase margin >= {limits['min_phase_margin']:g} deg, Ms <= {limits['max_sensitivity_peak']:g}"
     )
+
+
+def meets_requirements(planes: dict[str, np.ndarray], good: np.ndarray, limits: dict[str, float]) -> np.ndarray:
+    """Where the points of ``good`` (stable, not marginal) meet ``limits``
+    (gain and phase margin at least, Ms at most) with a finite force
+    bandwidth; ``planes`` maps the metric names to arrays of one shape."""
+    with np.errstate(invalid="ignore"):
+        return (
+            good
+            & (planes["gain_margin"] >= limits["min_gain_margin"])
+            & (planes["phase_margin"] >= limits["min_phase_margin"])
+            & (planes["sensitivity_peak"] <= limits["max_sensitivity_peak"])
+            & np.isfinite(planes["force_bandwidth"])
+        )
 
 
 def pareto_front(bw: np.ndarray, gm: np.ndarray, ok: np.ndarray) -> list[tuple[int, int]]:
@@ -55,15 +77,8 @@ def plane_performance(planes: dict[str, np.ndarray], good: np.ndarray, g_d, g_r,
     those meeting ``limits`` (ties: larger gain margin), or None; ``pareto``:
     :func:`pareto_front` over ``good``. Points are dicts of g_d, g_r [rad/s],
     ratio g_d/g_r and the metrics."""
-    bw, gm, pm, ms = (planes[k] for k in ("force_bandwidth", "gain_margin", "phase_margin", "sensitivity_peak"))
-    with np.errstate(invalid="ignore"):
-        meets = (
-            good
-            & (gm >= limits["min_gain_margin"])
-            & (pm >= limits["min_phase_margin"])
-            & (ms <= limits["max_sensitivity_peak"])
-            & np.isfinite(bw)
-        )
+    bw, gm = planes["force_bandwidth"], planes["gain_margin"]
+    meets = meets_requirements(planes, good, limits)
 
     def point(i, j):
         p = {"g_d": float(g_d[i]), "g_r": float(g_r[j]), "ratio": float(g_d[i] / g_r[j])}

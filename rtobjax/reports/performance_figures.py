@@ -63,14 +63,7 @@ def panel_performance(atlas, limits: dict[str, float] | None = None) -> list[dic
             if "marginal" in atlas.metrics:
                 good &= ~_plane(atlas, "marginal", idx).astype(bool)
             bw, gm, pm, ms = (pl[k] for k in ("force_bandwidth", "gain_margin", "phase_margin", "sensitivity_peak"))
-            with np.errstate(invalid="ignore"):
-                meets = (
-                    good
-                    & (gm >= lim["min_gain_margin"])
-                    & (pm >= lim["min_phase_margin"])
-                    & (ms <= lim["max_sensitivity_peak"])
-                    & np.isfinite(bw)
-                )
+            meets = performance.meets_requirements(pl, good, lim)
 
             def point(i, j, pl=pl):
                 return {"g_d": float(g_d[i]), "g_r": float(g_r[j]), **{k: float(pl[k][i, j]) for k in _PLANES}}
