@@ -844,7 +844,8 @@ def _bandwidth_claim(slices):
         if not n:
             continue
         tot, held = tot + n, held + h
-        worst = max(worst, float(ratio[ok].max()))
+        top = float(ratio[ok].max())
+        worst = max(worst, top)
         lb = np.where(ok, np.log(np.where(ok, s._bw, 1.0)), np.nan)
         rows.append(
             {
@@ -852,7 +853,7 @@ def _bandwidth_claim(slices):
                 "params": {x: s.params[x] for x in s.index},
                 "points": n,
                 "below_g_r": h,
-                "max_ratio": float(ratio[ok].max()),
+                "max_ratio": top,
                 "slope_g_r": _median_slope(lb, np.log(s._g_r), 1),
                 "slope_g_d": _median_slope(lb, np.log(s._g_d), 0),
             }
@@ -863,13 +864,12 @@ def _bandwidth_claim(slices):
     v = SUPPORTED if held == tot else PARTLY if share >= 0.5 else CONTRADICTED
     sr = [r["slope_g_r"] for r in rows if r["slope_g_r"] is not None]
     sd = [r["slope_g_d"] for r in rows if r["slope_g_d"] is not None]
-    summ = (
-        f"force_bandwidth <= g_r at {held} of {tot} stable points ({100 * share:.1f} %), up to "
-        f"{worst:.3g} x g_r; median slope per slice d log(bw)/d log(g_r) {min(sr):.2f} .. {max(sr):.2f}, "
-        f"d log(bw)/d log(g_d) {min(sd):.2f} .. {max(sd):.2f}"
-        if sr and sd
-        else f"force_bandwidth <= g_r at {held} of {tot} stable points ({100 * share:.1f} %), up to {worst:.3g} x g_r"
-    )
+    summ = f"force_bandwidth <= g_r at {held} of {tot} stable points ({100 * share:.1f} %), up to {worst:.3g} x g_r"
+    if sr and sd:
+        summ += (
+            f"; median slope per slice d log(bw)/d log(g_r) {min(sr):.2f} .. {max(sr):.2f}, "
+            f"d log(bw)/d log(g_d) {min(sd):.2f} .. {max(sd):.2f}"
+        )
     return ClaimResult(
         "bandwidth_below_gr",
         text,

@@ -28,27 +28,22 @@ __all__ = [
 
 #: the paper's nominal design, g_d = g_r = 300 rad/s
 NOMINAL_CUTOFF = 300.0
-_PLANES = ("force_bandwidth", "gain_margin", "phase_margin", "sensitivity_peak", "delay_margin")
-
-
-def _plane(atlas, metric, idx):
-    sel = tuple(slice(None) if n in ("g_d", "g_r") else idx[n] for n in atlas.axes)
-    z = np.asarray(atlas.dataset(metric)[sel])
-    # -> [g_d, g_r] whichever order the atlas stores them in
-    return z if list(n for n in atlas.axes if n in ("g_d", "g_r")) == ["g_d", "g_r"] else z.T
+_PLANES = performance.METRICS
 
 
 def panel_performance(atlas, limits: dict[str, float] | None = None) -> list[dict[str, Any]]:
     """Per (J, K_p) panel of a paper atlas (axes J, K_p, g_d, g_r): the
     planes (``[g_d, g_r]`` arrays, NaN where unstable), ``meets`` (the
-    requirements), ``pareto`` (indices, :func:`performance.pareto_front`),
-    ``best`` (largest force bandwidth meeting the requirements, ties: larger
-    gain margin; None if none), ``nominal`` (the grid point nearest
-    g_d = g_r = 300 rad/s, with its metrics, whether it meets the requirements
+    requirements), ``pareto`` and ``best`` (of
+    :func:`performance.plane_performance`: the front's points, and the
+    largest force bandwidth meeting the requirements or None), ``nominal``
+    (the grid point nearest g_d = g_r = 300 rad/s, with its metrics, whether it meets the requirements
     and whether a point of the panel dominates it: at least its force
     bandwidth and gain margin, one of them larger) and ``best_no_worse``: the
     largest force bandwidth among points with at least the nominal's gain
     margin and phase margin and at most its Ms."""
+    from rtobjax.reports.plots import _cut
+
     lim = {**performance.DEFAULTS, **(limits or {})}
     g_d, g_r = np.asarray(atlas.axes["g_d"]), np.asarray(atlas.axes["g_r"])
     i0 = int(np.argmin(np.abs(np.log(g_d / NOMINAL_CUTOFF))))
@@ -58,21 +53,18 @@ def panel_performance(atlas, limits: dict[str, float] | None = None) -> list[dic
         for b, kp in enumerate(atlas.axes["K_p"]):
             idx = {n: 0 for n in atlas.axes}
             idx.update(J=a, K_p=b)
-            pl = {m: _plane(atlas, m, idx) for m in _PLANES}
-            good = _plane(atlas, "stable", idx).astype(bool)
+            # [g_d, g_r] planes (plots._cut returns [its y, its x])
+            pl = {m: _cut(atlas, m, "g_r", "g_d", idx) for m in _PLANES}
+            good = _cut(atlas, "stable", "g_r", "g_d", idx).astype(bool)
             if "marginal" in atlas.metrics:
-                good &= ~_plane(atlas, "marginal", idx).astype(bool)
+                good &= ~_cut(atlas, "marginal", "g_r", "g_d", idx).astype(bool)
             bw, gm, pm, ms = (pl[k] for k in ("force_bandwidth", "gain_margin", "phase_margin", "sensitivity_peak"))
             meets = performance.meets_requirements(pl, good, lim)
+            plane = performance.plane_performance(pl, good, g_d, g_r, lim)
 
             def point(i, j, pl=pl):
                 return {"g_d": float(g_d[i]), "g_r": float(g_r[j]), **{k: float(pl[k][i, j]) for k in _PLANES}}
 
-            best = None
-            if meets.any():
-                ii, jj = np.nonzero(meets)
-                k = np.lexsort((-gm[ii, jj], -bw[ii, jj]))[0]
-                best = point(int(ii[k]), int(jj[k]))
             nom = point(i0, j0)
             nom["stable"] = bool(good[i0, j0])
             nom["meets"] = bool(meets[i0, j0])
@@ -93,8 +85,8 @@ def panel_performance(atlas, limits: dict[str, float] | None = None) -> list[dic
                     "planes": pl,
                     "good": good,
                     "meets": meets,
-                    "pareto": performance.pareto_front(bw, gm, good),
-                    "best": best,
+                    "pareto": plane["pareto"],
+                    "best": plane["best"],
                     "nominal": nom,
                     "best_no_worse": no_worse,
                 }
@@ -115,18 +107,12 @@ def _panel_axes(fig, panels, ncols):
     return fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False), nrows
 
 
-def _edges(v):
-    lv = np.log10(v)
-    mid = 0.5 * (lv[1:] + lv[:-1])
-    return 10.0 ** np.concatenate([[2 * lv[0] - mid[0]], mid, [2 * lv[-1] - mid[-1]]])
-
-
 def _map_figure(atlas, panels, metric, cbar_label, norm, cmap, title, size_px, dpi, contours, mark_best):
     import matplotlib.pyplot as plt
     from matplotlib.figure import Figure
     from matplotlib.patches import Patch
 
-    from rtobjax.reports.plots import label
+    from rtobjax.reports.plots import _edges, label
 
     ncols = len(atlas.axes["K_p"])
     fig = Figure(figsize=(size_px[0] / dpi, size_px[1] / dpi), dpi=dpi, layout="constrained")
@@ -137,7 +123,7 @@ def _map_figure(atlas, panels, metric, cbar_label, norm, cmap, title, size_px, d
     for k, pp in enumerate(panels):
         ax = axes[k // ncols][k % ncols]
         z = np.where(np.isposinf(pp["planes"][metric]), norm.vmax, pp["planes"][metric])
-        mesh = ax.pcolormesh(_edges(g_d), _edges(g_r), z.T, cmap=cm, norm=norm, rasterized=True)
+        mesh = ax.pcolormesh(_edges(g_d, True), _edges(g_r, True), z.T, cmap=cm, norm=norm, rasterized=True)
         if np.isposinf(pp["planes"][metric]).any():
             ax.contourf(
                 g_d,
@@ -281,12 +267,11 @@ def paper_fronts(panels) -> list[dict[str, Any]]:
     """:func:`pareto_figure` lines from :func:`panel_performance` panels."""
     out = []
     for pp in panels:
-        bw, gm = pp["planes"]["force_bandwidth"], pp["planes"]["gain_margin"]
         nom = pp["nominal"]
         out.append(
             {
                 "label": f"$J$ = {_fmt(pp['J'])}, $K_p$ = {_fmt(pp['K_p'])}",
-                "points": [(float(bw[i, j]), float(gm[i, j])) for i, j in pp["pareto"]],
+                "points": [(p["force_bandwidth"], p["gain_margin"]) for p in pp["pareto"]],
                 "nominal": (nom["force_bandwidth"], nom["gain_margin"]) if nom["stable"] else None,
             }
         )
