@@ -22,6 +22,7 @@ SECTIONS: dict[str, str] = {
     "loops": ".loops",
     "kernels": ".kernels",
     "frequency": ".frequency",
+    "tune": ".tune",
 }
 
 

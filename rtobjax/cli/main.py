@@ -35,6 +35,7 @@ def _register():
         point,
         simulate,
         sweep,
+        tune,
     )
 
 

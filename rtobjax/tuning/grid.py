@@ -37,19 +37,28 @@ class GridResult(NamedTuple):
 
 
 def grid_search(
-    spec: TuneSpec, n: int | dict[str, int] = 400, ranges: dict[str, tuple[float, float]] | None = None
+    spec: TuneSpec,
+    n: int | dict[str, int] = 400,
+    ranges: dict[str, tuple[float, float]] | None = None,
+    at: dict[str, float] | None = None,
 ) -> GridResult:
     """Evaluate the tune problem on a grid of ``n`` values per design variable
     (an int, or per variable) over its bounds, or over ``ranges`` (``{variable:
-    (lo, hi)}``, clipped to the bounds: a refinement around a design)."""
+    (lo, hi)}``, clipped to the bounds: a refinement around a design). The
+    variables in ``at`` are held at its values instead (a plane of the
+    design space through a point)."""
     from rtobjax.sweeping.store import sweep
 
     t0 = time.perf_counter()
     problem = Problem(spec)
-    counts = {v.name: (n[v.name] if isinstance(n, dict) else n) for v in spec.variables}
+    counts = {v.name: (n.get(v.name, 1) if isinstance(n, dict) else n) for v in spec.variables}
     params: dict = {}
     axes = {}
+    at = at or {}
     for v in spec.variables:
+        if v.name in at:
+            params[v.name] = float(at[v.name])
+            continue
         lo, hi = v.lo, v.hi
         if ranges and v.name in ranges:
             lo, hi = max(lo, ranges[v.name][0]), min(hi, ranges[v.name][1])

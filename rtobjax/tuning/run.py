@@ -107,13 +107,15 @@ def pareto_front(obj: np.ndarray, slack: np.ndarray, sense: str) -> np.ndarray:
     return np.array(keep[::-1], dtype=int)
 
 
-def distinct(U: np.ndarray, tol: float = SAME_OPTIMUM) -> int:
-    """How many clusters (inf-norm ``tol``, greedy) the rows of ``U`` form."""
-    reps: list[np.ndarray] = []
-    for u in U:
-        if not any(np.max(np.abs(u - r)) < tol for r in reps):
-            reps.append(u)
-    return len(reps)
+def distinct(U: np.ndarray, tol: float = SAME_OPTIMUM) -> list[int]:
+    """Representatives of the clusters the rows of ``U`` form (greedy, in row
+    order: sort the rows best first to keep each cluster's best); two rows are
+    one optimum when they differ by less than ``tol`` (inf-norm)."""
+    reps: list[int] = []
+    for i, u in enumerate(U):
+        if not any(np.max(np.abs(u - U[j])) < tol for j in reps):
+            reps.append(i)
+    return reps
 
 
 def tune(
@@ -134,8 +136,9 @@ def tune(
     sign = 1.0 if spec.sense == "maximize" else -1.0
     objc = m[spec.objective]  # (N, C)
     worst_obj = np.min(sign * objc, axis=1) * sign  # worst case in the metric's own unit
+    conv = out["converged"]
     if F.any():
-        idx = np.nonzero(F)[0]
+        idx = np.nonzero(conv if conv.any() else F)[0]
         i = idx[np.argmax(sign * worst_obj[idx])]
         msg = f"best feasible design of {int(F.sum())} feasible starts (of {n})"
     else:
@@ -145,8 +148,9 @@ def tune(
     design = {v.name: float(v.to_value(out["U"][i, j])) for j, v in enumerate(spec.variables)}
     names = problem.case_names
     cases = {c: {k: float(m[k][i, j]) for k in m if k != "natural_frequency"} for j, c in enumerate(names)}
-    conv = out["converged"]
     ci = np.nonzero(conv)[0]
+    ci = ci[np.argsort(-sign * worst_obj[ci], kind="stable")]  # best first
+    ci = ci[distinct(out["U"][ci])] if ci.size else ci  # one start per optimum
     tight = out["tightest"]
     front = []
     if ci.size:
@@ -168,7 +172,7 @@ def tune(
         feasible_starts=int(F.sum()),
         initially_feasible=out["initial_feasible"],
         converged=int(conv.sum()),
-        distinct_optima=distinct(out["U"][ci]) if ci.size else 0,
+        distinct_optima=int(ci.size),
         iterations=out["iterations"],
         seconds=out["seconds"],
         pareto=front,
