@@ -43,6 +43,7 @@ from rtobjax.sweeping.engine import evaluate  # noqa: E402
 from rtobjax.sweeping.labelled import SweepResult  # noqa: E402
 from rtobjax.sweeping.spec import SweepSpec, load_sweep, parse_sweep  # noqa: E402
 from rtobjax.sweeping.store import run_sweep, sweep  # noqa: E402
+from rtobjax.tuning import TuneResult, TuneSpec, load_tune, parse_tune, tune  # noqa: E402
 
 __all__ = [
     "Atlas",
@@ -65,6 +66,8 @@ __all__ = [
     "RIGID",
     "SweepResult",
     "SweepSpec",
+    "TuneResult",
+    "TuneSpec",
     "UNITS",
     "analyze",
     "analyze_point",
@@ -76,11 +79,13 @@ __all__ = [
     "frequency",
     "get_loop",
     "load_sweep",
+    "load_tune",
     "max_stable_K_p",
     "minimum_phase",
     "numerator",
     "open_atlas",
     "parse_sweep",
+    "parse_tune",
     "poles",
     "routh",
     "routh_point",
@@ -91,6 +96,7 @@ __all__ = [
     "sweep",
     "time_metrics",
     "to_control",
+    "tune",
     "validate",
     "zeros",
     "__version__",

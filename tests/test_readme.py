@@ -114,6 +114,11 @@ RULES: dict[str, Rule] = {
         check=_same_guidelines_as_the_paper_job
     ),
     "rtobjax simulate --preset hard --set K_p=400,1000 -o step.h5 --plot step.png": Rule(),
+    "rtobjax tune tunes/paper_robust.toml -o result.json --plot result.png": Rule(
+        run=None,
+        why="tests/test_tune.py runs `rtobjax tune -o --plot` on a smaller problem of the same kind (the "
+        "example's 1024 starts over 3 variables take ~3 min on 2 cores)",
+    ),
     "rtobjax bench": Rule(
         "rtobjax bench core --quick",
         "all sections at full size take many minutes; test_readme_bench_every_section (slow) runs them --quick",
@@ -237,7 +242,7 @@ def test_readme_bench_every_section(tmp_path):
     assert err is None, err
     text = (scratch / "bench.md").read_text()
     heads = {"core": "## core:", "sweep": "### Sweep engine", "gpu": "### Accelerator", "sim": "## sim:"}
-    for section, head in {**heads, "loops": "## loops:"}.items():
+    for section, head in {**heads, "loops": "## loops:", "tune": "## tune:"}.items():
         assert head in text, f"bench.md has no {section} section ({head!r})"
 
 

@@ -5,9 +5,10 @@ Coordinates: each design variable lives on the unit interval ``u in [0, 1]``
 (log or linear, :class:`~rtobjax.tuning.spec.Variable`), so one step length
 means the same on every axis. The objective is the worst case over the
 cases, written in epigraph form: with ``phi_c`` the (signed, log where the
-objective is positive) objective of case ``c``, the optimiser maximises an
-extra variable ``tau`` subject to ``phi_c >= tau`` for every case, which
-makes the max-min of the robust design smooth.
+objective is positive) objective of case ``c``, maximise ``tau`` subject to
+``phi_c >= tau`` for every case, which makes the max-min of the robust design
+smooth; ``tau`` is solved inside the merit (:func:`epigraph`), so the
+optimiser moves the design only.
 
 Normalised slacks, positive where a constraint holds with room:
 ``(m - v) / max(|v|, 1)`` for ``m >= v``, ``(v - m) / max(|v|, 1)`` for
