@@ -59,7 +59,9 @@ def section(name, res, fixed):
     lines.append("|---|---|" + "---|" * (len(HEAD) + 1))
     worst = {}
     for case, vals in res["case_values"].items():
-        for label, des in (("tuned", d), ("nominal 300/300, K_p 400", NOMINAL)):
+        same_kp = {**NOMINAL, "K_p": d.get("K_p", NOMINAL["K_p"])}
+        rows = (("tuned", d), ("nominal 300/300, K_p 400", NOMINAL), ("300/300 at the tuned K_p", same_kp))
+        for label, des in rows:
             m = metrics(loop, vals, fixed, des)
             worst.setdefault(label, []).append(m["force_bandwidth"] if m["stable"] else float("nan"))
             row = [fmt(m[k]) if m["stable"] else "unstable" for k in KEYS]
@@ -67,7 +69,7 @@ def section(name, res, fixed):
                 f"| {case} | {label} | " + " | ".join(row) + f" | {'yes' if meets(m, res['constraints']) else 'no'} |"
             )
     lines.append("")
-    t, n = (min(v) if all(x == x for x in v) else float("nan") for v in worst.values())
+    t, n, _same = (min(v) if all(x == x for x in v) else float("nan") for v in worst.values())
     if n == n:
         lines.append(f"Worst-case force bandwidth: tuned {t:.4g} rad/s, nominal {n:.4g} rad/s ({t / n:.3g}x).")
     else:
