@@ -24,7 +24,8 @@ def run(quick: bool = False) -> str:
     files = sorted(TUNES.glob("*.toml"))
     n_grid = 100 if quick else 400
     rows = []
-    for f in files[:1] if quick else files:
+    # --quick: the rigid example only (the generic loops' kernels take minutes to compile)
+    for f in [TUNES / "paper_robust.toml"] if quick else files:
         spec = load_tune(f)
         t0 = time.perf_counter()
         res = tune(spec, starts=64 if quick else None)
