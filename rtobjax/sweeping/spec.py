@@ -145,26 +145,33 @@ def _control_char(text: str, allow: str = "") -> str | None:
     return next((c for c in text if (ord(c) < 32 or 127 <= ord(c) < 160) and c not in allow), None)
 
 
-def load_sweep(path: str | Path) -> SweepSpec:
-    """Read and validate a sweep file."""
+def read_input_file(path: str | Path, what: str = "sweep file") -> str:
+    """The text of the input file ``path`` (a sweep or tune file, ``what``
+    names it in errors): :class:`InputError` when it is missing, not a
+    regular file (a FIFO or a device would block or never end) or unreadable."""
     path = Path(path)
     try:
         st = path.stat()
     except FileNotFoundError:
-        raise InputError(f"{path}: no such sweep file") from None
+        raise InputError(f"{path}: no such {what}") from None
     except OSError as e:
-        raise InputError(f"{path}: cannot read sweep file: {e.strerror or e}") from None
-    if not stat.S_ISREG(st.st_mode):  # a FIFO or a device would block or never end
+        raise InputError(f"{path}: cannot read {what}: {e.strerror or e}") from None
+    if not stat.S_ISREG(st.st_mode):
         kind = {stat.S_IFDIR: "a folder", stat.S_IFIFO: "a FIFO", stat.S_IFCHR: "a device", stat.S_IFBLK: "a device",
                 stat.S_IFSOCK: "a socket"}.get(stat.S_IFMT(st.st_mode), "special")  # fmt: skip
-        raise InputError(f"{path}: not a regular file ({kind}); expected a sweep file (.toml)")
+        raise InputError(f"{path}: not a regular file ({kind}); expected a {what} (.toml)")
     try:
-        text = path.read_text()
+        return path.read_text()
     except FileNotFoundError:
-        raise InputError(f"{path}: no such sweep file") from None
+        raise InputError(f"{path}: no such {what}") from None
     except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: cannot read sweep file: {e}") from None
-    return parse_sweep(text, source=str(path), default_name=path.stem)
+        raise InputError(f"{path}: cannot read {what}: {e}") from None
+
+
+def load_sweep(path: str | Path) -> SweepSpec:
+    """Read and validate a sweep file."""
+    path = Path(path)
+    return parse_sweep(read_input_file(path), source=str(path), default_name=path.stem)
 
 
 def _num(x) -> bool:
@@ -173,6 +180,23 @@ def _num(x) -> bool:
 
 def _int(x) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
+
+
+def check_options(grp, user: Mapping, err) -> dict:
+    """The table ``[options.<group>]`` of ``grp`` checked against the group's
+    defaults (known names, the default's type); ``err(field, what)`` raises."""
+    g = grp.name
+    for k, v in user.items():
+        if k not in grp.options:
+            err(f"options.{g}.{k}", f"unknown option (expected one of {', '.join(grp.options) or 'none'})")
+        d = grp.options[k]
+        if _num(d) and not _num(v):
+            err(f"options.{g}.{k}", f"must be a number, got {v!r}")
+        if isinstance(d, str) and not isinstance(v, str):
+            err(f"options.{g}.{k}", f"must be a string, got {v!r}")
+        if isinstance(d, bool) and not isinstance(v, bool):
+            err(f"options.{g}.{k}", f"must be true or false, got {v!r}")
+    return dict(user)
 
 
 def _toml_value(v, where: str) -> str:
@@ -417,17 +441,7 @@ def parse_sweep(text: str | Mapping, source: str = "<string>", default_name: str
         user = opt_doc.get(g, {})
         if not isinstance(user, dict):
             err(f"options.{g}", "must be a table")
-        for k, v in user.items():
-            if k not in grp.options:
-                err(f"options.{g}.{k}", f"unknown option (expected one of {', '.join(grp.options) or 'none'})")
-            d = grp.options[k]
-            if _num(d) and not _num(v):
-                err(f"options.{g}.{k}", f"must be a number, got {v!r}")
-            if isinstance(d, str) and not isinstance(v, str):
-                err(f"options.{g}.{k}", f"must be a string, got {v!r}")
-            if isinstance(d, bool) and not isinstance(v, bool):
-                err(f"options.{g}.{k}", f"must be true or false, got {v!r}")
-            merged[k] = v
+        merged.update(check_options(grp, user, err))
         options[g] = merged
         for x in grp.extra_params:
             if x not in axes and x not in fixed_vals:

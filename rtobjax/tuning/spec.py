@@ -46,7 +46,6 @@ from __future__ import annotations
 import hashlib
 import math
 import re
-import stat
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,6 +59,7 @@ from rtobjax.errors import InputError
 from rtobjax.loops import Loop, get_loop
 from rtobjax.loops.base import BOUNDS
 from rtobjax.metrics import EXTRA_PARAMS, GROUPS, METRICS
+from rtobjax.sweeping.spec import _int, _num, check_options, read_input_file
 
 __all__ = ["TuneSpec", "Variable", "Constraint", "load_tune", "parse_tune"]
 
@@ -155,27 +155,7 @@ class TuneSpec:
 def load_tune(path: str | Path) -> TuneSpec:
     """Read and validate a tune file."""
     path = Path(path)
-    try:
-        st = path.stat()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such tune file") from None
-    except OSError as e:
-        raise InputError(f"{path}: cannot read tune file: {e.strerror or e}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{path}: not a regular file; expected a tune file (.toml)")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: cannot read tune file: {e}") from None
-    return parse_tune(text, source=str(path), default_name=path.stem)
-
-
-def _num(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool)
-
-
-def _int(x) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool)
+    return parse_tune(read_input_file(path, "tune file"), source=str(path), default_name=path.stem)
 
 
 def parse_tune(text: str, source: str = "<string>", default_name: str = "tune") -> TuneSpec:
@@ -377,15 +357,7 @@ def parse_tune(text: str, source: str = "<string>", default_name: str = "tune") 
         user = opt_doc.get(g, {})
         if not isinstance(user, dict):
             err(f"options.{g}", "must be a table")
-        for k, v in user.items():
-            if k not in grp.options:
-                err(f"options.{g}.{k}", f"unknown option (expected one of {', '.join(grp.options) or 'none'})")
-            d = grp.options[k]
-            if (isinstance(d, bool) and not isinstance(v, bool)) or (_num(d) and not _num(v)):
-                err(f"options.{g}.{k}", f"must be {'true or false' if isinstance(d, bool) else 'a number'}, got {v!r}")
-            if isinstance(d, str) and not isinstance(v, str):
-                err(f"options.{g}.{k}", f"must be a string, got {v!r}")
-            merged[k] = v
+        merged.update(check_options(grp, user, err))
         for x in grp.extra_params:
             if x not in fixed:
                 dflt = EXTRA_PARAMS[x][1]
