@@ -11,16 +11,17 @@ from rtobjax.errors import InputError
 from rtobjax.metrics.frequency import FREQUENCY
 from rtobjax.metrics.groups import MetricGroup
 from rtobjax.metrics.registry import Metric, Registry
+from rtobjax.metrics.robust import ROBUST, worst_metric
 from rtobjax.metrics.stability import ROUTH, STABILITY
 from rtobjax.metrics.time import DIGITAL, TIME, TIME_DIGITAL
 
 __all__ = ["GROUPS", "METRICS", "EXTRA_PARAMS", "EXTRA_MEANINGS", "Metric", "MetricGroup", "Registry", "get_group"]
 
 #: name -> group, in the order ``rtobjax sweep --help`` lists them
-GROUPS: dict[str, MetricGroup] = {g.name: g for g in (STABILITY, ROUTH, FREQUENCY, TIME, TIME_DIGITAL, DIGITAL)}
+GROUPS: dict[str, MetricGroup] = {g.name: g for g in (STABILITY, ROUTH, FREQUENCY, TIME, TIME_DIGITAL, DIGITAL, ROBUST)}
 
 #: every metric of every group
-METRICS = Registry(m for g in GROUPS.values() for m in g.metrics)
+METRICS = Registry((m for g in GROUPS.values() for m in g.metrics), templates={"worst_": worst_metric})
 
 #: sweepable values that are not loop fields -> (UDUNITS unit, default or None: required)
 EXTRA_PARAMS: dict[str, tuple[str, float | None]] = {"T_s": ("s", None)}

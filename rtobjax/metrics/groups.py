@@ -48,14 +48,24 @@ class MetricGroup:
     #: elementwise ones, where the block loop only adds overhead (the Routh
     #: verdicts: 30 M points/s blocked, 52 M flat, BENCHMARKS.md)
     blocked: bool = True
+    #: whether it needs the sweep's ``[uncertainty]`` table (``extra["uncertainty"]``)
+    uncertain: bool = False
+    #: ``dynamic(spec) -> {name: kind}``: outputs that depend on the sweep
+    #: (``worst_<field>`` of the uncertain fields); their facts come from
+    #: :meth:`rtobjax.metrics.registry.Registry.resolve`
+    dynamic: Callable | None = None
 
     def supports(self, loop) -> bool:
         return not self.loops or loop.name in self.loops
 
-    def outputs(self, loop) -> dict[str, str]:
-        """Metric name -> kind (``bool``/``float``) for ``loop``."""
-        return {m.name: m.kind for m in self.metrics if m.applies_to(loop.name)}
+    def outputs(self, loop, spec=None) -> dict[str, str]:
+        """Metric name -> kind (``bool``/``float``) for ``loop`` (and, given the
+        sweep ``spec``, its dynamic outputs)."""
+        out = {m.name: m.kind for m in self.metrics if m.applies_to(loop.name)}
+        if spec is not None and self.dynamic is not None:
+            out.update(self.dynamic(spec))
+        return out
 
     def dtype(self, key: str, float_dtype) -> np.dtype:
-        kind = next(m.kind for m in self.metrics if m.name == key)
+        kind = next((m.kind for m in self.metrics if m.name == key), "float")
         return np.dtype(np.uint8) if kind == "bool" else np.dtype(float_dtype)

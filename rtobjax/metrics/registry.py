@@ -50,9 +50,14 @@ class Metric:
 class Registry(Mapping[str, Metric]):
     """An immutable ``name -> Metric`` mapping; a name may be defined once,
     except that several groups may compute the same metric with the same facts
-    (``time`` and ``time_digital``)."""
+    (``time`` and ``time_digital``).
 
-    def __init__(self, metrics: Iterable[Metric]):
+    ``templates``: ``{prefix: fn(loop, field) -> Metric}`` for metrics named
+    after a loop field (``worst_K_env``), whose facts derive from the field's:
+    :meth:`resolve` with the loop finds them."""
+
+    def __init__(self, metrics: Iterable[Metric], templates: Mapping | None = None):
+        self._templates = dict(templates or {})
         table: dict[str, Metric] = {}
         for m in metrics:
             old = table.get(m.name)
@@ -75,12 +80,23 @@ class Registry(Mapping[str, Metric]):
     def __len__(self) -> int:
         return len(self._table)
 
-    def unit(self, name: str, default: str = "") -> str:
+    def resolve(self, name: str, loop=None) -> Metric | None:
+        """The metric ``name``: a registered one, else (given ``loop``) one of a
+        template whose prefix is followed by a field of ``loop``; None otherwise."""
         m = self._table.get(name)
+        if m is None and loop is not None:
+            for prefix, fn in self._templates.items():
+                rest = name[len(prefix) :]
+                if name.startswith(prefix) and rest in loop.field_names:
+                    return fn(loop, rest)
+        return m
+
+    def unit(self, name: str, default: str = "", loop=None) -> str:
+        m = self.resolve(name, loop)
         return m.unit if m is not None else default
 
-    def long_name(self, name: str) -> str:
-        m = self._table.get(name)
+    def long_name(self, name: str, loop=None) -> str:
+        m = self.resolve(name, loop)
         return m.long_name if m is not None else name.replace("_", " ")
 
     def signed(self) -> dict[str, int]:

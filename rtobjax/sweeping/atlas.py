@@ -101,12 +101,12 @@ def create(path: str, spec, layout, kinds: Mapping[str, str]) -> h5py.File:
         d = f.create_dataset(key, shape=spec.shape, dtype=dtype, chunks=layout.chunk_shape, **filters)
         for i, name in enumerate(spec.axes):
             d.dims[i].attach_scale(f[name])
-        d.attrs["long_name"] = REGISTRY.long_name(key)
+        d.attrs["long_name"] = REGISTRY.long_name(key, loop)
         if kinds[key] == "bool":
             for k, v in bool_attrs().items():
                 d.attrs[k] = v
         else:
-            d.attrs["units"] = REGISTRY.unit(key) or "1"
+            d.attrs["units"] = REGISTRY.unit(key, loop=loop) or "1"
         if coords:
             d.attrs["coordinates"] = coords
         d.attrs["rtobjax_kind"] = kinds[key]

@@ -94,6 +94,8 @@ def _point_fn(spec: SweepSpec):
         for grp in groups:
             extra = {k: values[k] for k in grp.extra_params}
             extra.update(spec.options.get(grp.name, {}))
+            if grp.uncertain:
+                extra["uncertainty"] = spec.uncertainty
             for k, v in grp.fn(loop, p, extra).items():
                 out.setdefault(k, v)
         return out
@@ -281,7 +283,7 @@ def evaluate(
 def metric_kinds(spec: SweepSpec) -> dict[str, str]:
     out: dict[str, str] = {}
     for g in spec.groups:
-        for k, kind in get_group(g).outputs(spec.loop).items():
+        for k, kind in get_group(g).outputs(spec.loop, spec).items():
             out.setdefault(k, kind)
     return out
 

@@ -48,9 +48,10 @@ def to_dataset(axes, fixed, data, loop, attrs=None):
     variables = {}
     for k, v in data.items():
         v = np.asarray(v)
-        a = {"long_name": REGISTRY.long_name(k) if k in REGISTRY else k}
-        if v.dtype != bool and k in REGISTRY:
-            a["units"] = REGISTRY.unit(k) or "1"
+        m = REGISTRY.resolve(k, loop)
+        a = {"long_name": m.long_name if m is not None else k}
+        if v.dtype != bool and m is not None:
+            a["units"] = m.unit or "1"
         variables[k] = (dims, v, a)
     return xr.Dataset(variables, coords=coords, attrs=dict(attrs or {}))
 

@@ -57,6 +57,7 @@ from rtobjax.errors import InputError
 from rtobjax.loops import LOOPS, Loop, get_loop
 from rtobjax.loops.base import BOUNDS
 from rtobjax.metrics import EXTRA_PARAMS, GROUPS, get_group
+from rtobjax.sweeping.uncertainty import Uncertainty, parse_uncertainty
 
 __all__ = ["SweepSpec", "load_sweep", "parse_sweep", "DEFAULT_CHUNK"]
 
@@ -101,6 +102,8 @@ class SweepSpec:
     source: str = "<string>"
     #: the loop every point is evaluated on
     loop: Loop = LOOPS["rigid"]
+    #: ``[uncertainty]``: the uncertain fields and their samples (robust group)
+    uncertainty: Uncertainty | None = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -119,7 +122,7 @@ class SweepSpec:
         out: dict[str, np.dtype] = {}
         for g in self.groups:
             grp = get_group(g)
-            for k in grp.outputs(self.loop):
+            for k in grp.outputs(self.loop, self):
                 out.setdefault(k, grp.dtype(k, self.dtype))
         return out
 
@@ -261,8 +264,8 @@ def parse_sweep(text: str | Mapping, source: str = "<string>", default_name: str
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{source}: malformed TOML: {e}") from None
     for key in doc:
-        if key not in ("sweep", "params", "options", "trajectories"):
-            err(key, "unknown table (expected [sweep], [params], [options.<group>], [trajectories])")
+        if key not in ("sweep", "params", "options", "trajectories", "uncertainty"):
+            err(key, "unknown table (expected [sweep], [params], [options.<group>], [trajectories], [uncertainty])")
     sw = doc.get("sweep", {})
     if not isinstance(sw, dict):
         err("sweep", "must be a table")
@@ -457,6 +460,8 @@ def parse_sweep(text: str | Mapping, source: str = "<string>", default_name: str
                 e if e.field and e.field.startswith(("options.", "params.")) else e.within(f"options.{g}")
             ).in_source(source) from None
     trajectories = _parse_trajectories(doc.get("trajectories"), axes, err)
+    uncertainty = _parse_uncertainty(doc.get("uncertainty"), loop, axes, fixed_vals, metrics, options, compute_dtype,
+                                     source, err)  # fmt: skip
     return SweepSpec(
         name=name,
         axes=axes,
@@ -474,7 +479,42 @@ def parse_sweep(text: str | Mapping, source: str = "<string>", default_name: str
         source=source,
         trajectories=trajectories,
         loop=loop,
+        uncertainty=uncertainty,
     )
+
+
+def _parse_uncertainty(table, loop, axes, fixed, metrics, options, compute_dtype, source, err):
+    """``[uncertainty]`` (:mod:`rtobjax.sweeping.uncertainty`): required by, and
+    only allowed with, a group that reads it (``robust``)."""
+    needs = [g for g in metrics if GROUPS[g].uncertain]
+    if table is None:
+        if needs:
+            err("uncertainty", f"missing: metric group {needs[0]!r} needs an [uncertainty] table")
+        return None
+    if not needs:
+        err("uncertainty", "given, but no metric group of the sweep reads it (add 'robust' to sweep.metrics)")
+    if compute_dtype != "float64":
+        err("sweep.compute_dtype", f"metric group {needs[0]!r} needs float64 arithmetic (its certificate's "
+            "rounding tolerances are float64's)")  # fmt: skip
+    unc = parse_uncertainty(table, loop, axes, fixed, err)
+    mult: tuple[int, ...] = ()
+    if any(options[g].get("margin") for g in needs):
+        from dataclasses import replace
+
+        from rtobjax.analysis.robust import affine_multipliers
+
+        rng = np.random.default_rng(0)
+        designs = []
+        for _ in range(3):
+            vals = {k: float(v) for k, v in fixed.items() if k in loop.field_names}
+            vals.update({k: float(rng.choice(v)) for k, v in axes.items() if k in loop.field_names})
+            designs.append(loop.params(**vals))
+        try:
+            mult = affine_multipliers(loop, unc, designs)
+        except InputError as e:
+            raise e.in_source(source) from None
+        unc = replace(unc, mult=mult)
+    return unc
 
 
 def _parse_trajectories(tr, axes: dict[str, np.ndarray], err) -> dict | None:

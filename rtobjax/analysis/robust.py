@@ -1,0 +1,372 @@
+"""Robustness of one design point under uncertain parameters (any loop).
+
+``p`` is the design point (the nominal model); the uncertain fields of
+:class:`~rtobjax.sweeping.uncertainty.Uncertainty` are replaced by samples or
+by members of a box around their design values, everything else (followers
+such as ``J_n`` included) stays at the design point.
+
+- ``stable_probability``: the fraction of the ``n`` samples whose
+  characteristic polynomial passes Routh-Hurwitz (the division-free
+  :func:`~rtobjax.numerics.polynomial.routh_stable`), with the Wilson score
+  interval at 95 % (Wilson, JASA 22, 1927; Agresti & Coull, Am. Stat. 52,
+  1998): centre ``(x + z^2/2) / (n + z^2)``, half-width ``z sqrt(x (n - x) / n
+  + z^2 / 4) / (n + z^2)``, ``z = 1.959964``.
+- ``worst_spectral_abscissa``: the largest real part of the poles over the
+  samples, then refined by projected gradient ascent (``jax.grad`` through
+  the roots, steps along the gradient's sign pattern scaled by its largest
+  entry, shrinking geometrically) from the ``worst_starts`` worst samples,
+  inside the box at factor 1 (the ranges); the parameter values that reach
+  it are returned too.
+- ``robust_margin``: the largest ``k`` such that every member of the box
+  scaled by ``k`` is stable, as a certified interval ``[robust_margin,
+  robust_margin_upper]``.
+
+  *Lower bound (certificate).* The loop's characteristic polynomial,
+  multiplied by a product of uncertain fields chosen when the sweep is parsed
+  (:func:`affine_multipliers`: ``J`` for a loop whose ``det(sI - A)`` is
+  affine in ``1/J``), has coefficients affine in each uncertain field.
+  Starting from a Hurwitz design point, a member of the (connected) box can
+  only be unstable if the leading coefficient, ``c[n]`` or the Hurwitz
+  determinant ``Delta_{n-1}`` vanishes somewhere in the box
+  (:func:`~rtobjax.numerics.bernstein.hurwitz_det`). Each is a polynomial of
+  degree <= n-1 in each field, so its tensor Bernstein coefficients over
+  ``subdivisions^m`` sub-boxes bound it from below
+  (:func:`~rtobjax.numerics.bernstein.bernstein_min`); the box is
+  *certified* when all three bounds exceed their rounding tolerance.
+  What is certified: every member of the box (a continuum, not samples) has
+  all poles in the open left half plane, for the computed coefficients, up
+  to the tolerance :data:`~rtobjax.numerics.bernstein.CERT_RTOL` times the
+  rounding scale plus the conversion's error bound.
+
+  *Upper bound.* The least box factor of a member found unstable: a grid
+  node of a box with ``Delta_{n-1}`` or ``c[n]`` below minus its tolerance,
+  an unstable Monte Carlo sample, or the first unstable point of a ray
+  search (bisection on the Routh-Hurwitz verdict) from the design point
+  through the grid node where ``Delta_{n-1}`` is least.
+
+  ``k`` is bisected geometrically on ``[k_cap 1e-6, k_cap]`` (``k_cap``: the
+  ``max_margin`` option, or less where a linear range end would leave its
+  field's bound); a box certified at ``k_cap`` gives ``[k_cap, inf]``, an
+  unstable design point ``[0, 0]``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rtobjax.analysis.generic import char_poly
+from rtobjax.errors import InputError
+from rtobjax.numerics.bernstein import CERT_RTOL, bernstein_inverse, bernstein_min, hurwitz_det
+from rtobjax.numerics.polynomial import routh_stable
+from rtobjax.numerics.polyroots import spectral_abscissa
+from rtobjax.numerics.roots import quadratic_roots, quartic_factors
+
+__all__ = ["robust_point", "affine_multipliers", "wilson", "Z95", "DEFAULT_OPTIONS"]
+
+#: the standard normal quantile of 0.975
+Z95 = 1.959963984540054
+
+DEFAULT_OPTIONS = {
+    "margin": True,  # compute robust_margin (the certificate)
+    "max_margin": 4.0,  # k_cap: the largest box factor searched
+    "subdivisions": 2,  # sub-boxes per uncertain field in the certificate
+    "margin_iterations": 16,  # bisection steps on log k
+    "worst_starts": 4,  # gradient-ascent starts (the worst samples)
+    "ascent_steps": 30,
+}
+
+
+def _abscissa(c):
+    """Spectral abscissa of ``c`` ((n+1,)): for a quartic the closed-form
+    factorisation into two quadratics (:func:`~rtobjax.numerics.roots.quartic_factors`,
+    5x faster than Aberth's iteration, measured on the example sweep: 7.8 vs
+    1.6 M polynomials/s), else :func:`~rtobjax.numerics.polyroots.spectral_abscissa`.
+    Both differentiable."""
+    if c.shape[0] != 5:
+        return spectral_abscissa(c)
+    f = quartic_factors(*c, iters=3)
+    re1, _, re2, _ = quadratic_roots(f.al1, f.be1)
+    re3, _, re4, _ = quadratic_roots(f.al2, f.be2)
+    return jnp.maximum(jnp.maximum(re1, re2), jnp.maximum(re3, re4))
+
+
+def _top(x, K: int):
+    """The ``K`` largest entries of ``x`` and their indices, by ``K`` argmax
+    passes (``lax.top_k`` sorts on a CPU: 2x the cost of the whole sample
+    pass for K = 4 of 10,000)."""
+    vals, idxs = [], []
+    for _ in range(K):
+        i = jnp.argmax(x)
+        vals.append(x[i])
+        idxs.append(i)
+        x = x.at[i].set(-jnp.inf)
+    return jnp.stack(vals), jnp.stack(idxs)
+
+
+def wilson(x, n, z=Z95):
+    """Wilson score interval ``(lower, upper)`` of ``x`` successes in ``n`` trials."""
+    n = jnp.asarray(n, jnp.result_type(float))
+    den = n + z * z
+    centre = (x + z * z / 2) / den
+    half = z * jnp.sqrt(jnp.maximum(x * (n - x) / n, 0) + z * z / 4) / den
+    return jnp.clip(centre - half, 0, 1), jnp.clip(centre + half, 0, 1)
+
+
+def _member(p, fields, q):
+    return p._replace(**{f: q[j] for j, f in enumerate(fields)})
+
+
+def _scaled_poly(loop, p, fields, mult, q):
+    c = char_poly(loop, _member(p, fields, q))
+    w = jnp.ones((), c.dtype)
+    for j, e in enumerate(mult):
+        if e:
+            w = w * q[j]
+    return c * w
+
+
+def affine_multipliers(loop, unc, designs, rtol: float = 1e-7) -> tuple[int, ...]:
+    """Per uncertain field, 0 or 1: the power of the field that makes the
+    characteristic polynomial affine in it (0: affine as it is; 1: affine in
+    its inverse, as ``det(sI - A)`` in an inertia). Checked numerically at the
+    design points ``designs`` (loop parameter tuples) with the other fields at
+    random members of the box: the coefficients along 4 values of the field
+    must fit a line to ``rtol`` of their magnitude. :class:`InputError`
+    (field ``uncertainty.<name>``) when neither power does."""
+    rng = np.random.default_rng(1)
+    m = len(unc.fields)
+    k = min(1.0, unc.k_cap)
+    lo, hi = unc.box(k)
+    out = []
+    for j, name in enumerate(unc.fields):
+        found = None
+        for e in (0, 1):
+            ok = True
+            for p in designs:
+                base = lo + rng.uniform(0.1, 0.9, m) * (hi - lo)
+                ts = np.linspace(lo[j] + 0.1 * (hi[j] - lo[j]), hi[j], 4)
+                rows = []
+                for t in ts:
+                    q = base.copy()
+                    q[j] = t
+                    c = np.asarray(char_poly(loop, _member(p, unc.fields, jnp.asarray(q))), dtype=float)
+                    rows.append(c * (t if e else 1.0))
+                Cm = np.array(rows)
+                V = np.stack([np.ones(4), ts], axis=1)
+                coef, *_ = np.linalg.lstsq(V, Cm, rcond=None)
+                res = np.abs(V @ coef - Cm).max(axis=0)
+                if np.any(res > rtol * (np.abs(Cm).max(axis=0) + 1e-300)):
+                    ok = False
+                    break
+            if ok:
+                found = e
+                break
+        if found is None:
+            raise InputError(
+                f"the characteristic polynomial of loop {loop.name} is affine neither in {name} nor in 1/{name}, "
+                "so robust_margin cannot be certified; set options.robust.margin = false",
+                field=f"uncertainty.{name}",
+            )
+        out.append(found)
+    return tuple(out)
+
+
+def _to_q(unc, u):
+    """Members from signed normalised box coordinates ``u`` (..., m): ``|u|``
+    is the box factor (1: the ranges)."""
+    v, lo, hi = (jnp.asarray(x) for x in (unc.nominal, unc.lo, unc.hi))
+    lg = jnp.asarray(unc.log)
+    end = jnp.where(u >= 0, hi, lo)
+    a = jnp.abs(u)
+    lin = v + a * (end - v)
+    lgq = v * jnp.exp(a * (jnp.log(jnp.where(lg, end, 1.0)) - jnp.log(jnp.where(lg, v, 1.0))))
+    return jnp.where(lg, lgq, lin)
+
+
+def _box(unc, k):
+    v, lo, hi = (jnp.asarray(x) for x in (unc.nominal, unc.lo, unc.hi))
+    lg = jnp.asarray(unc.log)
+    safe = lambda x: jnp.log(jnp.where(lg, x, 1.0))  # noqa: E731
+    lo_k = jnp.where(lg, v * jnp.exp(k * (safe(lo) - safe(v))), v + k * (lo - v))
+    hi_k = jnp.where(lg, v * jnp.exp(k * (safe(hi) - safe(v))), v + k * (hi - v))
+    return lo_k, hi_k
+
+
+def _norm(unc, q):
+    v, lo, hi = (jnp.asarray(x) for x in (unc.nominal, unc.lo, unc.hi))
+    lg = jnp.asarray(unc.log)
+    up = q >= v
+    end = jnp.where(up, hi, lo)
+    den = jnp.where(end != v, end - v, 1.0)
+    t_lin = (q - v) / den
+    ratio = jnp.where(lg, jnp.maximum(q, 1e-300) / v, 2.0)
+    lden = jnp.where(lg & (end != v), jnp.log(jnp.where(lg, end, 2.0) / v), 1.0)
+    t_log = jnp.log(ratio) / lden
+    t = jnp.where(lg, t_log, t_lin)
+    return jnp.max(jnp.where(q == v, 0.0, t), axis=-1)
+
+
+def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
+    m = len(unc.fields)
+    n = c_nom.shape[0] - 1
+    d, S = n - 1, int(opts["subdivisions"])
+    G = S * d + 1
+    t = jnp.linspace(0.0, 1.0, G)
+    cap = float(min(opts["max_margin"], unc.k_cap))
+    amp = float(np.abs(bernstein_inverse(d)).sum(axis=1).max()) ** m
+    eps = float(jnp.finfo(c_nom.dtype).eps)
+    # the rounding tolerance of a Bernstein minimum, relative to the values' scale
+    rel = CERT_RTOL + 64 * eps * amp
+    poly = jax.vmap(lambda q: _scaled_poly(loop, p, unc.fields, mult, q))
+
+    def at(k):
+        lo_k, hi_k = _box(unc, k)
+        axes = lo_k[:, None] + t[None, :] * (hi_k - lo_k)[:, None]
+        Q = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, m)
+        C = poly(Q)
+        D, sc = jax.vmap(hurwitz_det)(C)
+        lead, a0 = C[:, 0], C[:, -1]
+        tol_d = rel * jnp.max(sc)
+        tol_l = rel * jnp.max(jnp.abs(lead))
+        tol_0 = rel * jnp.max(jnp.abs(a0))
+        grid = (G,) * m
+        cert = (
+            (bernstein_min(lead.reshape(grid), d, S) > tol_l)
+            & (bernstein_min(a0.reshape(grid), d, S) > tol_0)
+            & (bernstein_min(D.reshape(grid), d, S) > tol_d)
+        )
+        bad = (lead < -tol_l) | (a0 < -tol_0) | (D < -tol_d) | ~jnp.isfinite(D)
+        up = jnp.min(jnp.where(bad, _norm(unc, Q), jnp.inf))
+        cand = Q[jnp.argmin(jnp.where(sc > 0, D / jnp.where(sc > 0, sc, 1), jnp.inf))]
+        return cert, up, cand
+
+    cert_cap, up_cap, cand_cap = at(jnp.asarray(cap, c_nom.dtype))
+    kmin = cap * 1e-6
+
+    def step(_, carry):
+        lo, hi, up, cand = carry
+        k = jnp.sqrt(jnp.maximum(lo, kmin) * hi)
+        cert, up_k, cand_k = at(k)
+        return (
+            jnp.where(cert, k, lo),
+            jnp.where(cert, hi, k),
+            jnp.minimum(up, up_k),
+            jnp.where(cert, cand, cand_k),
+        )
+
+    zero = jnp.zeros((), c_nom.dtype)
+    lo, hi, up, cand = jax.lax.fori_loop(
+        0, int(opts["margin_iterations"]), step, (zero, jnp.asarray(cap, c_nom.dtype), up_cap, cand_cap)
+    )
+
+    # the ray from the design point through the node where Delta is least
+    u_c = _u_of(unc, cand)
+    t0 = jnp.max(jnp.abs(u_c))
+    dirn = jnp.where(t0 > 0, u_c / jnp.where(t0 > 0, t0, 1), 0)
+
+    def unstable(s):
+        q = _to_q(unc, s * dirn)
+        return ~routh_stable(char_poly(loop, _member(p, unc.fields, q)))
+
+    def ray(_, carry):
+        a, b = carry
+        mid = 0.5 * (a + b)
+        u = unstable(mid)
+        return jnp.where(u, a, mid), jnp.where(u, mid, b)
+
+    s_cap = jnp.asarray(cap, c_nom.dtype)
+    has = (t0 > 0) & unstable(s_cap)
+    _, s_hi = jax.lax.fori_loop(0, 30, ray, (lo, s_cap))
+    up = jnp.minimum(up, jnp.where(has, s_hi, jnp.inf))
+    up = jnp.minimum(up, up_mc)
+    lower = jnp.where(cert_cap, cap, lo)
+    upper = jnp.where(cert_cap, jnp.inf, jnp.maximum(up, lower))
+    return lower, upper
+
+
+def _u_of(unc, q):
+    """Normalised signed box coordinates of a member ``q`` (m,)."""
+    v, lo, hi = (jnp.asarray(x) for x in (unc.nominal, unc.lo, unc.hi))
+    lg = jnp.asarray(unc.log)
+    up = q >= v
+    end = jnp.where(up, hi, lo)
+    den = jnp.where(end != v, end - v, 1.0)
+    lin = (q - v) / den
+    lden = jnp.where(lg & (end != v), jnp.log(jnp.where(lg, end, 2.0) / v), 1.0)
+    lgu = jnp.log(jnp.where(lg, jnp.maximum(q, 1e-300) / v, 2.0)) / lden
+    a = jnp.where(lg, lgu, lin)
+    return jnp.where(up, a, -a)
+
+
+def robust_point(p, loop, unc, opts, mult=None) -> dict[str, jnp.ndarray]:
+    """The ``robust`` group's metrics at one design point (scalars; see the
+    module docstring). ``unc``: the sweep's
+    :class:`~rtobjax.sweeping.uncertainty.Uncertainty`; ``opts``: the group
+    options (:data:`DEFAULT_OPTIONS`); ``mult``: the powers of
+    :func:`affine_multipliers` (needed when ``opts["margin"]``)."""
+    opts = {**DEFAULT_OPTIONS, **opts}
+    valid = loop.valid(p)
+    samples = jnp.asarray(unc.samples)
+    n = samples.shape[0]
+    C = jax.vmap(lambda q: char_poly(loop, _member(p, unc.fields, q)))(samples)
+    stable_s = jax.vmap(routh_stable)(C)
+    x = jnp.sum(stable_s.astype(C.dtype))
+    lo_ci, hi_ci = wilson(x, n)
+    nan = jnp.asarray(jnp.nan, C.dtype)
+    c_nom = char_poly(loop, p)
+    stable = routh_stable(c_nom) & valid
+
+    # worst case: the samples, then gradient ascent from the worst of them
+    sa = jax.vmap(_abscissa)(C)
+    sa = jnp.where(jnp.isnan(sa), jnp.inf, sa)
+    K = min(int(opts["worst_starts"]), n)
+    top, idx = _top(sa, K)
+    u_s = jnp.clip(jax.vmap(lambda q: _u_of(unc, q))(samples[idx]), -1, 1)
+
+    def f(u):
+        return _abscissa(char_poly(loop, _member(p, unc.fields, _to_q(unc, u))))
+
+    g = jax.vmap(jax.value_and_grad(f))
+    steps = int(opts["ascent_steps"])
+
+    def ascend(i, carry):
+        u, best_v, best_u = carry
+        v, gr = g(u)
+        better = v > best_v
+        best_v = jnp.where(better, v, best_v)
+        best_u = jnp.where(better[:, None], u, best_u)
+        gr = jnp.where(jnp.isfinite(gr), gr, 0)
+        scale = jnp.max(jnp.abs(gr), axis=1, keepdims=True)
+        eta = 0.25 * 0.8**i
+        u = jnp.clip(u + eta * gr / jnp.where(scale > 0, scale, 1), -1, 1)
+        return u, best_v, best_u
+
+    v0 = jnp.full((K,), -jnp.inf, C.dtype)
+    _, bv, bu = jax.lax.fori_loop(0, steps, ascend, (u_s, v0, u_s))
+    j = jnp.argmax(bv)
+    refined, q_ref = bv[j], _to_q(unc, bu[j])
+    use_ref = refined > top[0]
+    worst = jnp.where(use_ref, refined, top[0])
+    q_worst = jnp.where(use_ref, q_ref, samples[idx[0]])
+
+    out = {
+        "stable_probability": jnp.where(valid, x / n, nan),
+        "stable_probability_lower": jnp.where(valid, lo_ci, nan),
+        "stable_probability_upper": jnp.where(valid, hi_ci, nan),
+        "worst_spectral_abscissa": jnp.where(valid, worst, nan),
+    }
+    for jf, name in enumerate(unc.fields):
+        out[f"worst_{name}"] = jnp.where(valid, q_worst[jf], nan)
+    if opts["margin"]:
+        norms = jnp.asarray(unc.norm(unc.samples))
+        up_mc = jnp.min(jnp.where(stable_s, jnp.inf, norms))
+        lower, upper = _margin(loop, p, unc, mult, opts, c_nom, up_mc)
+        out["robust_margin"] = jnp.where(valid, jnp.where(stable, lower, 0.0), nan)
+        out["robust_margin_upper"] = jnp.where(valid, jnp.where(stable, upper, 0.0), nan)
+    else:  # not computed (option margin = false)
+        out["robust_margin"] = out["robust_margin_upper"] = nan
+    out["stable"] = stable
+    out["valid"] = valid
+    return out
