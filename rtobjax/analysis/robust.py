@@ -58,12 +58,19 @@ import numpy as np
 
 from rtobjax.analysis.generic import char_poly
 from rtobjax.errors import InputError
-from rtobjax.numerics.bernstein import CERT_RTOL, bernstein_inverse, bernstein_min, hurwitz_det
+from rtobjax.numerics.bernstein import (
+    CERT_RTOL,
+    bernstein_coefficients,
+    bernstein_inverse,
+    bernstein_min,
+    hurwitz_det,
+    split,
+)
 from rtobjax.numerics.polynomial import routh_stable
 from rtobjax.numerics.polyroots import spectral_abscissa
 from rtobjax.numerics.roots import quadratic_roots, quartic_factors
 
-__all__ = ["robust_point", "affine_multipliers", "wilson", "Z95", "DEFAULT_OPTIONS"]
+__all__ = ["robust_point", "robust_batch", "affine_multipliers", "wilson", "Z95", "DEFAULT_OPTIONS"]
 
 #: the standard normal quantile of 0.975
 Z95 = 1.959963984540054
@@ -72,7 +79,9 @@ DEFAULT_OPTIONS = {
     "margin": True,  # compute robust_margin (the certificate)
     "max_margin": 4.0,  # k_cap: the largest box factor searched
     "subdivisions": 2,  # sub-boxes per uncertain field in the certificate
-    "margin_iterations": 16,  # bisection steps on log k
+    "margin_iterations": 40,  # most bisection steps on log k
+    "refinements": 256,  # most branch-and-bound splits of the certificate per box
+    "gap": 1e-3,  # the bisection stops at upper / lower - 1 <= gap
     "worst_starts": 4,  # gradient-ascent starts (the worst samples)
     "ascent_steps": 30,
 }
@@ -209,21 +218,50 @@ def _norm(unc, q):
 
 
 def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
+    """``(lower, upper)`` of the robust margin at design point ``p`` (see the
+    module docstring). Written for one point: its loops stop early (a box
+    certified, an unstable member found, the bracket closed), which only
+    saves time outside ``vmap`` (:func:`robust_batch` maps it point by point)."""
     m = len(unc.fields)
     n = c_nom.shape[0] - 1
     d, S = n - 1, int(opts["subdivisions"])
     G = S * d + 1
-    t = jnp.linspace(0.0, 1.0, G)
+    dt = c_nom.dtype
+    # node j of sub-box s at e_s + (j / d) (e_{s+1} - e_s); the sub-box edges e
+    # split the box evenly in the field's scale (ratios for log-uniform fields)
+    e = np.arange(S + 1) / S
+    frac = np.concatenate([e[:-1, None] + np.arange(d)[None, :] / d * (e[1:] - e[:-1])[:, None], [[1.0]]], axis=None)
+    s_idx = np.minimum((np.arange(G) // d), S - 1)
+    lg = jnp.asarray(unc.log)
     cap = float(min(opts["max_margin"], unc.k_cap))
     amp = float(np.abs(bernstein_inverse(d)).sum(axis=1).max()) ** m
-    eps = float(jnp.finfo(c_nom.dtype).eps)
+    eps = float(jnp.finfo(dt).eps)
     # the rounding tolerance of a Bernstein minimum, relative to the values' scale
     rel = CERT_RTOL + 64 * eps * amp
     poly = jax.vmap(lambda q: _scaled_poly(loop, p, unc.fields, mult, q))
+    R = int(opts["refinements"])
+    nb = S**m + R
+    corners = np.array(np.meshgrid(*[[0, 1]] * m, indexing="ij")).reshape(m, -1).T  # (2^m, m)
+    cidx = tuple(corners[:, a] * d for a in range(m))
+    sub = np.array(np.meshgrid(*[np.arange(S)] * m, indexing="ij")).reshape(m, -1).T  # (S^m, m)
+    branches = [lambda b, t, a=a: split(b, a, t) for a in range(m)]
+    tol_gap = float(opts["gap"])
+
+    def corner_up(b, lo_b, hi_b, tol):
+        """Least box factor of a corner of box ``b`` where Delta < -tol (inf if none)."""
+        val = b[cidx]
+        q = jnp.where(jnp.asarray(corners) == 1, hi_b[None, :], lo_b[None, :])
+        return jnp.min(jnp.where(jnp.isfinite(val) & (val < -tol), _norm(unc, q), jnp.inf))
 
     def at(k):
+        """(certified, least unstable factor found, the worst box's centre) at ``k``."""
         lo_k, hi_k = _box(unc, k)
-        axes = lo_k[:, None] + t[None, :] * (hi_k - lo_k)[:, None]
+        e0, e1 = jnp.asarray(e[s_idx]), jnp.asarray(e[s_idx + 1])
+        r = jnp.where(lg, hi_k / lo_k, 1.0)[:, None]
+        edge0 = jnp.where(lg[:, None], lo_k[:, None] * r**e0, lo_k[:, None] + e0 * (hi_k - lo_k)[:, None])
+        edge1 = jnp.where(lg[:, None], lo_k[:, None] * r**e1, lo_k[:, None] + e1 * (hi_k - lo_k)[:, None])
+        w = (jnp.asarray(frac) - e0) / (e1 - e0)  # position within the sub-box, 0..1
+        axes = edge0 + w * (edge1 - edge0)
         Q = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, m)
         C = poly(Q)
         D, sc = jax.vmap(hurwitz_det)(C)
@@ -232,36 +270,78 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
         tol_l = rel * jnp.max(jnp.abs(lead))
         tol_0 = rel * jnp.max(jnp.abs(a0))
         grid = (G,) * m
-        cert = (
-            (bernstein_min(lead.reshape(grid), d, S) > tol_l)
-            & (bernstein_min(a0.reshape(grid), d, S) > tol_0)
-            & (bernstein_min(D.reshape(grid), d, S) > tol_d)
-        )
+        # lead and c[n] are multi-affine: their least Bernstein coefficient is
+        # a vertex value, exact; Delta's bound is refined below
+        cert_la = (bernstein_min(lead.reshape(grid), d, S) > tol_l) & (bernstein_min(a0.reshape(grid), d, S) > tol_0)
         bad = (lead < -tol_l) | (a0 < -tol_0) | (D < -tol_d) | ~jnp.isfinite(D)
         up = jnp.min(jnp.where(bad, _norm(unc, Q), jnp.inf))
-        cand = Q[jnp.argmin(jnp.where(sc > 0, D / jnp.where(sc > 0, sc, 1), jnp.inf))]
-        return cert, up, cand
 
-    cert_cap, up_cap, cand_cap = at(jnp.asarray(cap, c_nom.dtype))
+        # branch and bound on Delta: split the box with the least bound (at the
+        # midpoint of its widest side, in the field's scale) until every bound
+        # is positive, an unstable corner turns up, or R splits are spent
+        E = jnp.where(
+            lg[:, None], lo_k[:, None] * r ** jnp.asarray(e), lo_k[:, None] + jnp.asarray(e) * (hi_k - lo_k)[:, None]
+        )
+        rows = np.arange(m)[None, :]
+        blo = jnp.concatenate([E[rows, sub], jnp.ones((R, m), dt)])
+        bhi = jnp.concatenate([E[rows, sub + 1], jnp.ones((R, m), dt)])
+        coef = bernstein_coefficients(D.reshape(grid), d, S)
+        coef = jnp.concatenate([coef, jnp.full((R,) + coef.shape[1:], jnp.inf, dt)])
+        bounds = jnp.min(coef.reshape(nb, -1), axis=1)
+        span = jnp.where(lg, jnp.log(hi_k / lo_k), hi_k - lo_k)
+        span = jnp.where(span > 0, span, 1.0)
+
+        def more(state):
+            i, _, _, _, bounds, upb = state
+            return (i < R) & (jnp.min(bounds) <= tol_d) & ~jnp.isfinite(upb) & cert_la & ~jnp.isfinite(up)
+
+        def refine(state):
+            i, coef, blo, bhi, bounds, upb = state
+            j = jnp.argmin(bounds)
+            lo_j, hi_j = blo[j], bhi[j]
+            a = jnp.argmax(jnp.where(lg, jnp.log(hi_j / lo_j), hi_j - lo_j) / span)
+            la, ha = lo_j[a], hi_j[a]
+            mid = jnp.where(lg[a], jnp.sqrt(la * ha), 0.5 * (la + ha))
+            t = jnp.clip((mid - la) / jnp.where(ha > la, ha - la, 1.0), 0.0, 1.0)
+            left, right = jax.lax.switch(a, branches, coef[j], t)
+            slot = S**m + i
+            hl, lr = hi_j.at[a].set(mid), lo_j.at[a].set(mid)
+            coef = coef.at[j].set(left).at[slot].set(right)
+            blo, bhi = blo.at[slot].set(lr), bhi.at[j].set(hl).at[slot].set(hi_j)
+            bounds = bounds.at[j].set(jnp.min(left)).at[slot].set(jnp.min(right))
+            upb = jnp.minimum(corner_up(left, lo_j, hl, tol_d), corner_up(right, lr, hi_j, tol_d))
+            return i + 1, coef, blo, bhi, bounds, upb
+
+        init = (jnp.int32(0), coef, blo, bhi, bounds, jnp.asarray(jnp.inf, dt))
+        _, coef, blo, bhi, bounds, upb = jax.lax.while_loop(more, refine, init)
+        cert = cert_la & (jnp.min(bounds) > tol_d) & ~jnp.isfinite(up)
+        jw = jnp.argmin(bounds)
+        cand = jnp.where(lg, jnp.sqrt(blo[jw] * bhi[jw]), 0.5 * (blo[jw] + bhi[jw]))
+        return cert, jnp.minimum(up, upb), cand
+
+    capv = jnp.asarray(cap, dt)
+    cert_cap, up_cap, cand_cap = at(capv)
     kmin = cap * 1e-6
 
-    def step(_, carry):
-        lo, hi, up, cand = carry
+    # geometric bisection on k in [lo, hi]; the bracket's top drops to the
+    # least unstable member found; stops when hi / lo - 1 <= gap / 2
+    def open_(carry):
+        i, lo, hi, up, _ = carry
+        return (i < int(opts["margin_iterations"])) & ~cert_cap & (hi > lo * (1 + 0.5 * tol_gap))
+
+    def step(carry):
+        i, lo, hi, up, cand = carry
         k = jnp.sqrt(jnp.maximum(lo, kmin) * hi)
         cert, up_k, cand_k = at(k)
-        return (
-            jnp.where(cert, k, lo),
-            jnp.where(cert, hi, k),
-            jnp.minimum(up, up_k),
-            jnp.where(cert, cand, cand_k),
-        )
+        up = jnp.minimum(up, up_k)
+        hi = jnp.minimum(jnp.where(cert, hi, k), up)
+        return i + 1, jnp.where(cert, k, lo), hi, up, jnp.where(cert, cand, cand_k)
 
-    zero = jnp.zeros((), c_nom.dtype)
-    lo, hi, up, cand = jax.lax.fori_loop(
-        0, int(opts["margin_iterations"]), step, (zero, jnp.asarray(cap, c_nom.dtype), up_cap, cand_cap)
-    )
+    zero = jnp.zeros((), dt)
+    up0 = jnp.minimum(up_cap, up_mc)
+    _, lo, hi, up, cand = jax.lax.while_loop(open_, step, (jnp.int32(0), zero, jnp.minimum(capv, up0), up0, cand_cap))
 
-    # the ray from the design point through the node where Delta is least
+    # the ray from the design point through the centre of the worst box
     u_c = _u_of(unc, cand)
     t0 = jnp.max(jnp.abs(u_c))
     dirn = jnp.where(t0 > 0, u_c / jnp.where(t0 > 0, t0, 1), 0)
@@ -276,12 +356,11 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
         u = unstable(mid)
         return jnp.where(u, a, mid), jnp.where(u, mid, b)
 
-    s_cap = jnp.asarray(cap, c_nom.dtype)
-    has = (t0 > 0) & unstable(s_cap)
-    _, s_hi = jax.lax.fori_loop(0, 30, ray, (lo, s_cap))
+    s_top = jnp.minimum(capv, up)
+    has = (t0 > 0) & ~cert_cap & (up > lo * (1 + tol_gap)) & unstable(s_top)
+    _, s_hi = jax.lax.fori_loop(0, 30, ray, (lo, s_top))
     up = jnp.minimum(up, jnp.where(has, s_hi, jnp.inf))
-    up = jnp.minimum(up, up_mc)
-    lower = jnp.where(cert_cap, cap, lo)
+    lower = jnp.where(cert_cap, capv, lo)
     upper = jnp.where(cert_cap, jnp.inf, jnp.maximum(up, lower))
     return lower, upper
 
@@ -300,13 +379,9 @@ def _u_of(unc, q):
     return jnp.where(up, a, -a)
 
 
-def robust_point(p, loop, unc, opts, mult=None) -> dict[str, jnp.ndarray]:
-    """The ``robust`` group's metrics at one design point (scalars; see the
-    module docstring). ``unc``: the sweep's
-    :class:`~rtobjax.sweeping.uncertainty.Uncertainty`; ``opts``: the group
-    options (:data:`DEFAULT_OPTIONS`); ``mult``: the powers of
-    :func:`affine_multipliers` (needed when ``opts["margin"]``)."""
-    opts = {**DEFAULT_OPTIONS, **opts}
+def _sample_metrics(p, loop, unc, opts):
+    """Everything but the margin at one design point: ``(metrics, up_mc)``,
+    ``up_mc`` the least box factor of an unstable sample."""
     valid = loop.valid(p)
     samples = jnp.asarray(unc.samples)
     n = samples.shape[0]
@@ -315,8 +390,7 @@ def robust_point(p, loop, unc, opts, mult=None) -> dict[str, jnp.ndarray]:
     x = jnp.sum(stable_s.astype(C.dtype))
     lo_ci, hi_ci = wilson(x, n)
     nan = jnp.asarray(jnp.nan, C.dtype)
-    c_nom = char_poly(loop, p)
-    stable = routh_stable(c_nom) & valid
+    stable = routh_stable(char_poly(loop, p)) & valid
 
     # worst case: the samples, then gradient ascent from the worst of them
     sa = jax.vmap(_abscissa)(C)
@@ -329,7 +403,6 @@ def robust_point(p, loop, unc, opts, mult=None) -> dict[str, jnp.ndarray]:
         return _abscissa(char_poly(loop, _member(p, unc.fields, _to_q(unc, u))))
 
     g = jax.vmap(jax.value_and_grad(f))
-    steps = int(opts["ascent_steps"])
 
     def ascend(i, carry):
         u, best_v, best_u = carry
@@ -344,7 +417,7 @@ def robust_point(p, loop, unc, opts, mult=None) -> dict[str, jnp.ndarray]:
         return u, best_v, best_u
 
     v0 = jnp.full((K,), -jnp.inf, C.dtype)
-    _, bv, bu = jax.lax.fori_loop(0, steps, ascend, (u_s, v0, u_s))
+    _, bv, bu = jax.lax.fori_loop(0, int(opts["ascent_steps"]), ascend, (u_s, v0, u_s))
     j = jnp.argmax(bv)
     refined, q_ref = bv[j], _to_q(unc, bu[j])
     use_ref = refined > top[0]
@@ -359,14 +432,42 @@ def robust_point(p, loop, unc, opts, mult=None) -> dict[str, jnp.ndarray]:
     }
     for jf, name in enumerate(unc.fields):
         out[f"worst_{name}"] = jnp.where(valid, q_worst[jf], nan)
-    if opts["margin"]:
-        norms = jnp.asarray(unc.norm(unc.samples))
-        up_mc = jnp.min(jnp.where(stable_s, jnp.inf, norms))
-        lower, upper = _margin(loop, p, unc, mult, opts, c_nom, up_mc)
-        out["robust_margin"] = jnp.where(valid, jnp.where(stable, lower, 0.0), nan)
-        out["robust_margin_upper"] = jnp.where(valid, jnp.where(stable, upper, 0.0), nan)
-    else:  # not computed (option margin = false)
-        out["robust_margin"] = out["robust_margin_upper"] = nan
+    out["robust_margin"] = out["robust_margin_upper"] = nan
     out["stable"] = stable
     out["valid"] = valid
+    norms = jnp.asarray(unc.norm(unc.samples))
+    return out, jnp.min(jnp.where(stable_s, jnp.inf, norms))
+
+
+def _with_margin(out, p, loop, unc, opts, mult, up_mc):
+    lower, upper = _margin(loop, p, unc, mult, opts, char_poly(loop, p), up_mc)
+    ok, stable = out["valid"], out["stable"]
+    nan = jnp.asarray(jnp.nan, lower.dtype)
+    out = dict(out)
+    out["robust_margin"] = jnp.where(ok, jnp.where(stable, lower, 0.0), nan)
+    out["robust_margin_upper"] = jnp.where(ok, jnp.where(stable, upper, 0.0), nan)
     return out
+
+
+def robust_point(p, loop, unc, opts, mult=None) -> dict[str, jnp.ndarray]:
+    """The ``robust`` group's metrics at one design point (scalars; see the
+    module docstring). ``unc``: the sweep's
+    :class:`~rtobjax.sweeping.uncertainty.Uncertainty`; ``opts``: the group
+    options (:data:`DEFAULT_OPTIONS`); ``mult``: the powers of
+    :func:`affine_multipliers` (needed when ``opts["margin"]``; NaN margins
+    otherwise)."""
+    opts = {**DEFAULT_OPTIONS, **opts}
+    out, up_mc = _sample_metrics(p, loop, unc, opts)
+    return _with_margin(out, p, loop, unc, opts, mult, up_mc) if opts["margin"] else out
+
+
+def robust_batch(P, loop, unc, opts, mult=None) -> dict[str, jnp.ndarray]:
+    """:func:`robust_point` over a batch of design points ``P`` (fields of
+    shape (N,)): the samples vectorised over points (``vmap``), the margin
+    point by point (``lax.map``), where its searches stop early (measured on
+    64 points of the example sweep: 15x less time than under ``vmap``)."""
+    opts = {**DEFAULT_OPTIONS, **opts}
+    out, up_mc = jax.vmap(lambda p: _sample_metrics(p, loop, unc, opts))(P)
+    if not opts["margin"]:
+        return out
+    return jax.lax.map(lambda a: _with_margin(a[0], a[1], loop, unc, opts, mult, a[2]), (out, P, up_mc))

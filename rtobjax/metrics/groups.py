@@ -54,6 +54,10 @@ class MetricGroup:
     #: (``worst_<field>`` of the uncertain fields); their facts come from
     #: :meth:`rtobjax.metrics.registry.Registry.resolve`
     dynamic: Callable | None = None
+    #: ``batch(loop, params, extra)``: the group over a batch of points (fields
+    #: of shape (N,)), used by the engine instead of ``vmap(fn)`` where the
+    #: per-point work has early exits that ``vmap`` would run to the end
+    batch: Callable | None = None
 
     def supports(self, loop) -> bool:
         return not self.loops or loop.name in self.loops

@@ -25,9 +25,7 @@ METRICS: tuple[Metric, ...] = (
     Metric("stable_probability", "float", "1", "fraction of the uncertainty samples that are stable", _G, -1),
     Metric("stable_probability_lower", "float", "1", "lower end of the 95 % Wilson interval of stable_probability", _G),
     Metric("stable_probability_upper", "float", "1", "upper end of the 95 % Wilson interval of stable_probability", _G),
-    Metric(
-        "worst_spectral_abscissa", "float", "s-1", "largest real part of the poles over the uncertain parameters", _G, +1
-    ),
+    Metric("worst_spectral_abscissa", "float", "s-1", "largest pole real part over the uncertain parameters", _G, +1),
     Metric("robust_margin", "float", "1", "certified robust margin: box factor proven stable (lower bound)", _G),
     Metric("robust_margin_upper", "float", "1", "upper bound of the robust margin: an unstable member found", _G),
 ) + _FLAGS
@@ -46,6 +44,13 @@ def _robust(loop, p, extra):
     return robust_point(p, loop, unc, {k: v for k, v in extra.items() if k != "uncertainty"}, mult=unc.mult)
 
 
+def _robust_batch(loop, P, extra):
+    from rtobjax.analysis.robust import robust_batch
+
+    unc = extra["uncertainty"]
+    return robust_batch(P, loop, unc, {k: v for k, v in extra.items() if k != "uncertainty"}, mult=unc.mult)
+
+
 def _dynamic(spec) -> dict[str, str]:
     unc = spec.uncertainty
     return {f"{WORST_PREFIX}{f}": "float" for f in (unc.fields if unc is not None else ())}
@@ -57,7 +62,7 @@ def _check(options, values, loop):
         raise InputError(f"must be true or false, got {o['margin']!r}", field="options.robust.margin")
     if not (o["max_margin"] > 0):
         raise InputError(f"must be > 0, got {o['max_margin']!r}", field="options.robust.max_margin")
-    for k, lo, hi in (("subdivisions", 1, 8), ("margin_iterations", 1, 60), ("worst_starts", 1, 64),
+    for k, lo, hi in (("subdivisions", 1, 8), ("margin_iterations", 1, 60), ("refinements", 0, 4096), ("worst_starts", 1, 64),
                       ("ascent_steps", 0, 1000)):  # fmt: skip
         v = o[k]
         if not isinstance(v, int) or isinstance(v, bool) or not (lo <= v <= hi):
@@ -82,4 +87,5 @@ ROBUST = MetricGroup(
     blocked=False,
     uncertain=True,
     dynamic=_dynamic,
+    batch=_robust_batch,
 )

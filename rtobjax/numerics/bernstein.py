@@ -23,12 +23,12 @@ with a relative tolerance (:data:`CERT_RTOL`).
 from __future__ import annotations
 
 import math
-from functools import lru_cache
+from functools import cache
 
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["bernstein_inverse", "bernstein_min", "hurwitz_det", "CERT_RTOL"]
+__all__ = ["bernstein_inverse", "bernstein_coefficients", "bernstein_min", "split", "hurwitz_det", "CERT_RTOL"]
 
 #: a Bernstein minimum counts as positive only above this fraction of the
 #: rounding scale of the values it came from: ~1e6 eps, far above the
@@ -37,7 +37,7 @@ __all__ = ["bernstein_inverse", "bernstein_min", "hurwitz_det", "CERT_RTOL"]
 CERT_RTOL = 1e-10
 
 
-@lru_cache(maxsize=None)
+@cache
 def bernstein_inverse(d: int) -> np.ndarray:
     """``(d+1, d+1)`` float64 inverse of the Bernstein-Vandermonde matrix at
     ``t_j = j / d``: equispaced values -> Bernstein coefficients on [0, 1]."""
@@ -49,12 +49,13 @@ def bernstein_inverse(d: int) -> np.ndarray:
     return np.linalg.inv(M)
 
 
-def bernstein_min(values, d: int, S: int):
-    """Least tensor Bernstein coefficient over the ``S^m`` sub-boxes.
+def bernstein_coefficients(values, d: int, S: int):
+    """Tensor Bernstein coefficients of each of the ``S^m`` sub-boxes:
+    ``(S^m,) + (d+1,) * m``, sub-boxes in C order of their grid position.
 
     ``values``: ``(S d + 1,) * m`` values of a polynomial of degree <= ``d``
-    in each variable on an equispaced grid of the box; returns a scalar that
-    bounds the polynomial from below on the whole box."""
+    in each variable on a grid whose nodes are equispaced within each
+    sub-box (sub-box ``s`` of an axis spans nodes ``s d .. s d + d``)."""
     m = values.ndim
     G = S * d + 1
     if values.shape != (G,) * m:
@@ -65,10 +66,35 @@ def bernstein_min(values, d: int, S: int):
     for ax in range(m):
         # axis ax of length G -> (S, d+1), then nodes -> Bernstein coefficients
         V = jnp.take(V, jnp.asarray(idx.reshape(-1)), axis=2 * ax)
-        shape = V.shape[: 2 * ax] + (S, d + 1) + V.shape[2 * ax + 1 :]
-        V = V.reshape(shape)
+        V = V.reshape(V.shape[: 2 * ax] + (S, d + 1) + V.shape[2 * ax + 1 :])
         V = jnp.moveaxis(jnp.tensordot(V, Minv, axes=([2 * ax + 1], [1])), -1, 2 * ax + 1)
-    return jnp.min(V)
+    # (S, d+1, S, d+1, ...) -> (S, S, ..., d+1, d+1, ...)
+    V = jnp.transpose(V, [2 * a for a in range(m)] + [2 * a + 1 for a in range(m)])
+    return V.reshape((S**m,) + (d + 1,) * m)
+
+
+def bernstein_min(values, d: int, S: int):
+    """Least tensor Bernstein coefficient over the ``S^m`` sub-boxes of
+    :func:`bernstein_coefficients`: a lower bound of the polynomial on the
+    whole box."""
+    return jnp.min(bernstein_coefficients(values, d, S))
+
+
+def split(b, axis: int, t):
+    """The Bernstein coefficients ``b`` (``(d+1,) * m``) of a box split along
+    ``axis`` at the fraction ``t`` of its width: ``(left, right)`` by de
+    Casteljau's algorithm (Farin, Curves and Surfaces for CAGD, sec. 4.1);
+    numerically stable (convex combinations) for ``0 <= t <= 1``."""
+    x = jnp.moveaxis(b, axis, 0)
+    d = x.shape[0] - 1
+    rows = [x[i] for i in range(d + 1)]
+    left, right = [rows[0]], [rows[d]]
+    for r in range(1, d + 1):
+        rows = [(1 - t) * rows[i] + t * rows[i + 1] for i in range(d + 1 - r)]
+        left.append(rows[0])
+        right.append(rows[-1])
+    right = right[::-1]
+    return jnp.moveaxis(jnp.stack(left), 0, axis), jnp.moveaxis(jnp.stack(right), 0, axis)
 
 
 def hurwitz_det(c):

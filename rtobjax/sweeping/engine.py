@@ -54,11 +54,14 @@ def scan_bound(spec: SweepSpec) -> bool:
 
 def default_workers(spec: SweepSpec, devices=None) -> int:
     """Threads :func:`iter_chunks` computes chunks on: one per core for
-    scan-bound sweeps on a single CPU device (XLA runs a scan on one thread;
-    two concurrent scans measured 2x), else 1 (XLA already spreads the
+    scan-bound sweeps and groups with a ``batch`` function (``robust``: its
+    margin is a per-point ``lax.map``) on a single CPU device (XLA runs a
+    scan on one thread; two concurrent scans measured 2x, two robust chunks
+    1.55x), else 1 (XLA already spreads the
     elementwise kernels over the cores, and several devices are sharded)."""
     devices = list(devices if devices is not None else jax.local_devices())
-    if len(devices) != 1 or devices[0].platform != "cpu" or not scan_bound(spec):
+    serial = scan_bound(spec) or any(get_group(g).batch is not None for g in spec.groups)
+    if len(devices) != 1 or devices[0].platform != "cpu" or not serial:
         return 1
     from rtobjax.simulation.simulate import default_workers as cores
 
@@ -71,10 +74,20 @@ def default_workers(spec: SweepSpec, devices=None) -> int:
 TIME_CHUNK = 4 * TIME_BLOCK
 
 
+#: point x sample evaluations per chunk of a sweep with uncertainty samples:
+#: the samples' coefficient arrays of a chunk (5-13 floats each) stay
+#: within a few hundred MB
+CHUNK_SAMPLES = 1 << 22
+
+
 def chunk_points(spec: SweepSpec) -> int:
     """Points per chunk: ``chunk_size`` (an upper bound), at most
-    :data:`TIME_CHUNK` for scan-bound sweeps."""
-    return min(spec.chunk_size, TIME_CHUNK) if scan_bound(spec) else spec.chunk_size
+    :data:`TIME_CHUNK` for scan-bound sweeps, at most ``CHUNK_SAMPLES / n``
+    (and at least 64) with ``n`` uncertainty samples per point."""
+    size = min(spec.chunk_size, TIME_CHUNK) if scan_bound(spec) else spec.chunk_size
+    if spec.uncertainty is not None:
+        size = min(size, max(64, CHUNK_SAMPLES // spec.uncertainty.n))
+    return size
 
 
 def layout_for(spec: SweepSpec, devices=None) -> Layout:
@@ -83,8 +96,16 @@ def layout_for(spec: SweepSpec, devices=None) -> Layout:
     return plan(spec.shape, chunk_points(spec), len(devices))
 
 
-def _point_fn(spec: SweepSpec):
-    groups = [get_group(g) for g in spec.groups]
+def _extra(spec: SweepSpec, grp, values) -> dict:
+    extra = {k: values[k] for k in grp.extra_params}
+    extra.update(spec.options.get(grp.name, {}))
+    if grp.uncertain:
+        extra["uncertainty"] = spec.uncertainty
+    return extra
+
+
+def _point_fn(spec: SweepSpec, groups=None):
+    groups = [get_group(g) for g in spec.groups] if groups is None else groups
     loop = spec.loop
     fields = loop.field_names
 
@@ -92,15 +113,32 @@ def _point_fn(spec: SweepSpec):
         p = loop.params(**{k: values[k] for k in fields if k in values})
         out: dict[str, jnp.ndarray] = {}
         for grp in groups:
-            extra = {k: values[k] for k in grp.extra_params}
-            extra.update(spec.options.get(grp.name, {}))
-            if grp.uncertain:
-                extra["uncertainty"] = spec.uncertainty
-            for k, v in grp.fn(loop, p, extra).items():
+            for k, v in grp.fn(loop, p, _extra(spec, grp, values)).items():
                 out.setdefault(k, v)
         return out
 
     return point
+
+
+def _batch_fn(spec: SweepSpec):
+    """``fn(values) -> {metric: (N,)}`` over a batch of points: ``vmap`` of the
+    per-point groups, and the groups with a ``batch`` function called on the
+    whole batch."""
+    groups = [get_group(g) for g in spec.groups]
+    per_point = [g for g in groups if g.batch is None]
+    point = _point_fn(spec, per_point)
+    loop = spec.loop
+
+    def fn(values):
+        out = dict(jax.vmap(point)(values)) if per_point else {}
+        for grp in groups:
+            if grp.batch is not None:
+                p = loop.params(**{k: values[k] for k in loop.field_names if k in values})
+                for k, v in grp.batch(loop, p, _extra(spec, grp, values)).items():
+                    out.setdefault(k, v)
+        return out
+
+    return fn
 
 
 def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
@@ -131,7 +169,7 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
     fixed_names = list(fixed)
     fixed_vals = jnp.asarray([fixed[n] for n in fixed_names], dtype=jnp.float64)
     dtypes = spec.outputs()
-    point = _point_fn(spec)
+    batch = _batch_fn(spec)
     sub = math.gcd(size, TIME_BLOCK) if scan_bound(spec) and len(devices) == 1 else None
     if sub is not None and (sub < 256 or sub == size):
         sub = None
@@ -174,13 +212,13 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
         if sub is not None:
             # time groups: a lax.scan over a whole tile is cache-bound; run it
             # over cache-sized sub-blocks (as rtobjax.simulate.time_metrics)
-            blocks = jax.lax.map(jax.vmap(point), {n: v.reshape(size // sub, sub) for n, v in values.items()})
+            blocks = jax.lax.map(batch, {n: v.reshape(size // sub, sub) for n, v in values.items()})
             out = {m: v.reshape(-1) for m, v in blocks.items()}
         elif in_blocks:
             keys = list(values)
-            out = blocked(lambda q: jax.vmap(point)(dict(zip(keys, q, strict=True))), tuple(values[n] for n in keys))
+            out = blocked(lambda q: batch(dict(zip(keys, q, strict=True))), tuple(values[n] for n in keys))
         else:
-            out = jax.vmap(point)(values)
+            out = batch(values)
         return {m: out[m].astype(dtypes[m]) for m in dtypes}
 
     jitted = jax.jit(kernel, compiler_options=CPU_OPTIONS if cpu else None)
