@@ -56,14 +56,21 @@ def _dynamic(spec) -> dict[str, str]:
     return {f"{WORST_PREFIX}{f}": "float" for f in (unc.fields if unc is not None else ())}
 
 
+def _num(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
 def _check(options, values, loop):
     o = options
     if not (isinstance(o["margin"], bool)):
         raise InputError(f"must be true or false, got {o['margin']!r}", field="options.robust.margin")
     if not (o["max_margin"] > 0):
         raise InputError(f"must be > 0, got {o['max_margin']!r}", field="options.robust.max_margin")
-    for k, lo, hi in (("subdivisions", 1, 8), ("margin_iterations", 1, 60), ("refinements", 0, 4096), ("worst_starts", 1, 64),
-                      ("ascent_steps", 0, 1000)):  # fmt: skip
+    ranges = (("subdivisions", 1, 8), ("margin_iterations", 1, 60), ("refinements", 0, 4096),
+              ("worst_starts", 1, 64), ("ascent_steps", 0, 1000))  # fmt: skip
+    if not (_num(o["gap"]) and 0 < o["gap"] < 1):
+        raise InputError(f"must be a number in (0, 1), got {o['gap']!r}", field="options.robust.gap")
+    for k, lo, hi in ranges:
         v = o[k]
         if not isinstance(v, int) or isinstance(v, bool) or not (lo <= v <= hi):
             raise InputError(f"must be an integer in [{lo}, {hi}], got {v!r}", field=f"options.robust.{k}")
