@@ -63,6 +63,7 @@ from rtobjax.numerics.bernstein import (
     bernstein_coefficients,
     bernstein_inverse,
     bernstein_min,
+    box_max,
     hurwitz_det,
     split,
 )
@@ -266,14 +267,13 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
         C = poly(Q)
         D, sc = jax.vmap(hurwitz_det)(C)
         lead, a0 = C[:, 0], C[:, -1]
-        tol_d = rel * jnp.max(sc)
         tol_l = rel * jnp.max(jnp.abs(lead))
         tol_0 = rel * jnp.max(jnp.abs(a0))
         grid = (G,) * m
         # lead and c[n] are multi-affine: their least Bernstein coefficient is
         # a vertex value, exact; Delta's bound is refined below
         cert_la = (bernstein_min(lead.reshape(grid), d, S) > tol_l) & (bernstein_min(a0.reshape(grid), d, S) > tol_0)
-        bad = (lead < -tol_l) | (a0 < -tol_0) | (D < -tol_d) | ~jnp.isfinite(D)
+        bad = (lead < -tol_l) | (a0 < -tol_0) | (D < -rel * sc) | ~jnp.isfinite(D)
         up = jnp.min(jnp.where(bad, _norm(unc, Q), jnp.inf))
 
         # branch and bound on Delta: split the box with the least bound (at the
@@ -287,17 +287,22 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
         bhi = jnp.concatenate([E[rows, sub + 1], jnp.ones((R, m), dt)])
         coef = bernstein_coefficients(D.reshape(grid), d, S)
         coef = jnp.concatenate([coef, jnp.full((R,) + coef.shape[1:], jnp.inf, dt)])
-        bounds = jnp.min(coef.reshape(nb, -1), axis=1)
+        # each box's bound is taken relative to the rounding scale of its own
+        # nodes (a child keeps its parent's: de Casteljau's convex combinations
+        # do not grow the error)
+        tolb = jnp.concatenate([rel * box_max(sc.reshape(grid), d, S), jnp.ones((R,), dt)])
+        bounds = jnp.min(coef.reshape(nb, -1), axis=1) - tolb
         span = jnp.where(lg, jnp.log(hi_k / lo_k), hi_k - lo_k)
         span = jnp.where(span > 0, span, 1.0)
 
         def more(state):
-            i, _, _, _, bounds, upb = state
-            return (i < R) & (jnp.min(bounds) <= tol_d) & ~jnp.isfinite(upb) & cert_la & ~jnp.isfinite(up)
+            i, _, _, _, bounds, upb, _ = state
+            return (i < R) & (jnp.min(bounds) <= 0) & ~jnp.isfinite(upb) & cert_la & ~jnp.isfinite(up)
 
         def refine(state):
-            i, coef, blo, bhi, bounds, upb = state
+            i, coef, blo, bhi, bounds, upb, tolb = state
             j = jnp.argmin(bounds)
+            tj = tolb[j]
             lo_j, hi_j = blo[j], bhi[j]
             a = jnp.argmax(jnp.where(lg, jnp.log(hi_j / lo_j), hi_j - lo_j) / span)
             la, ha = lo_j[a], hi_j[a]
@@ -308,13 +313,14 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
             hl, lr = hi_j.at[a].set(mid), lo_j.at[a].set(mid)
             coef = coef.at[j].set(left).at[slot].set(right)
             blo, bhi = blo.at[slot].set(lr), bhi.at[j].set(hl).at[slot].set(hi_j)
-            bounds = bounds.at[j].set(jnp.min(left)).at[slot].set(jnp.min(right))
-            upb = jnp.minimum(corner_up(left, lo_j, hl, tol_d), corner_up(right, lr, hi_j, tol_d))
-            return i + 1, coef, blo, bhi, bounds, upb
+            bounds = bounds.at[j].set(jnp.min(left) - tj).at[slot].set(jnp.min(right) - tj)
+            tolb = tolb.at[slot].set(tj)
+            upb = jnp.minimum(corner_up(left, lo_j, hl, tj), corner_up(right, lr, hi_j, tj))
+            return i + 1, coef, blo, bhi, bounds, upb, tolb
 
-        init = (jnp.int32(0), coef, blo, bhi, bounds, jnp.asarray(jnp.inf, dt))
-        _, coef, blo, bhi, bounds, upb = jax.lax.while_loop(more, refine, init)
-        cert = cert_la & (jnp.min(bounds) > tol_d) & ~jnp.isfinite(up)
+        init = (jnp.int32(0), coef, blo, bhi, bounds, jnp.asarray(jnp.inf, dt), tolb)
+        _, coef, blo, bhi, bounds, upb, _ = jax.lax.while_loop(more, refine, init)
+        cert = cert_la & (jnp.min(bounds) > 0) & ~jnp.isfinite(up)
         jw = jnp.argmin(bounds)
         cand = jnp.where(lg, jnp.sqrt(blo[jw] * bhi[jw]), 0.5 * (blo[jw] + bhi[jw]))
         return cert, jnp.minimum(up, upb), cand

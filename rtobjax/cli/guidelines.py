@@ -35,6 +35,25 @@ from rtobjax.errors import InputError
 @click.option("--min-phase-margin", type=float, default=45.0, show_default=True, help="Performance requirement [deg].")
 @click.option("--max-sensitivity-peak", type=float, default=2.0, show_default=True, help="Performance requirement: Ms.")
 @click.option(
+    "--min-probability",
+    type=float,
+    default=0.99,
+    show_default=True,
+    help="Robust region by probability: stable_probability >= this (atlases with the robust group).",
+)
+@click.option(
+    "--min-margin",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="Robust region by certified margin: robust_margin >= this (atlases with the robust group).",
+)
+@click.option(
+    "--robust-plot",
+    metavar="OUT.png",
+    help="Draw the robust maps: probability, certified margin, worst case (atlases with the robust group).",
+)
+@click.option(
     "--pareto-plot",
     metavar="OUT.png",
     help="Draw the Pareto fronts of force bandwidth vs gain margin (atlases with the frequency group).",
@@ -50,6 +69,9 @@ def guidelines_cmd(
     min_gain_margin,
     min_phase_margin,
     max_sensitivity_peak,
+    min_probability,
+    min_margin,
+    robust_plot,
     pareto_plot,
 ):
     """Design guidelines per slice, robust regions and the paper's claims checked."""
@@ -67,12 +89,18 @@ def guidelines_cmd(
             raise InputError(f"{opt} {v:g}: must be a finite number")
     if not (max_sensitivity_peak >= 1 and math.isfinite(max_sensitivity_peak)):
         raise InputError(f"--max-sensitivity-peak {max_sensitivity_peak:g}: must be a finite number >= 1 (Ms >= 1)")
+    if not (0 <= min_probability <= 1):
+        raise InputError(f"--min-probability {min_probability:g}: must be in [0, 1]")
+    if not (min_margin >= 0 and math.isfinite(min_margin)):
+        raise InputError(f"--min-margin {min_margin:g}: must be a finite number >= 0")
     margins = {
         "min_gain_margin": min_gain_margin,
         "min_phase_margin": min_phase_margin,
         "max_sensitivity_peak": max_sensitivity_peak,
     }
-    for opt, path in (("--output", md_out), ("--json", json_out), ("--pareto-plot", pareto_plot)):
+    outputs = (("--output", md_out), ("--json", json_out), ("--pareto-plot", pareto_plot),
+               ("--robust-plot", robust_plot))  # fmt: skip
+    for opt, path in outputs:
         if path is not None:
             check_writable(path, opt)
     if md_out is not None and json_out is not None and Path(md_out).resolve() == Path(json_out).resolve():
@@ -88,23 +116,27 @@ def guidelines_cmd(
             bandwidth_metric=bandwidth_metric,
             max_cutoff=max_cutoff,
             margins=margins,
+            min_probability=min_probability,
+            min_margin=min_margin,
         )
         md = to_markdown(g)
         js = g.to_json() if json_out else None
         fig = _pareto(g) if pareto_plot else None
+        rfig = _robust_figure(opened, g) if robust_plot else None
     finally:
         for a in opened:
             a.close()
-    for opt, path in (("--json", json_out), ("--output", md_out), ("--pareto-plot", pareto_plot)):
+    for opt, path in outputs:
         if path:
             make_parent(path, opt)
-    if fig is not None:
-        from rtobjax.atomic import atomic_output
-        from rtobjax.reports import plots
+    for f, path in ((fig, pareto_plot), (rfig, robust_plot)):
+        if f is not None:
+            from rtobjax.atomic import atomic_output
+            from rtobjax.reports import plots
 
-        with atomic_output(Path(pareto_plot)) as tmp:
-            plots.save(fig, tmp)
-        wrote(pareto_plot)
+            with atomic_output(Path(path)) as tmp:
+                plots.save(f, tmp)
+            wrote(path)
     if json_out:
         write_text_atomic(json_out, js + "\n")
         wrote(json_out)
@@ -113,6 +145,17 @@ def guidelines_cmd(
         wrote(md_out)
     else:
         click.echo(safe(md), nl=False)
+
+
+def _robust_figure(atlases, g):
+    """The robust maps of the first atlas with the robust group (InputError if none)."""
+    from rtobjax.reports.robust_figures import robust_figure
+
+    for a in atlases:
+        us = [u for u in g.uncertain if u.atlas == a.path]
+        if us:
+            return robust_figure(a, us[0], g.options["min_probability"], g.options["min_margin"])
+    raise InputError("--robust-plot: no atlas has the robust group (stable_probability, robust_margin)")
 
 
 def _pareto(g):

@@ -22,7 +22,7 @@ _FLAGS = tuple(m for m in _STABILITY if m.name in ("stable", "valid"))
 WORST_PREFIX = "worst_"
 
 METRICS: tuple[Metric, ...] = (
-    Metric("stable_probability", "float", "1", "fraction of the uncertainty samples that are stable", _G, -1),
+    Metric("stable_probability", "float", "1", "fraction of the uncertainty samples that are stable", _G),
     Metric("stable_probability_lower", "float", "1", "lower end of the 95 % Wilson interval of stable_probability", _G),
     Metric("stable_probability_upper", "float", "1", "upper end of the 95 % Wilson interval of stable_probability", _G),
     Metric("worst_spectral_abscissa", "float", "s-1", "largest pole real part over the uncertain parameters", _G, +1),

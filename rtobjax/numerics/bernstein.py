@@ -28,13 +28,25 @@ from functools import cache
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["bernstein_inverse", "bernstein_coefficients", "bernstein_min", "split", "hurwitz_det", "CERT_RTOL"]
+__all__ = [
+    "bernstein_inverse",
+    "bernstein_coefficients",
+    "bernstein_min",
+    "box_max",
+    "split",
+    "hurwitz_det",
+    "CERT_RTOL",
+]
 
 #: a Bernstein minimum counts as positive only above this fraction of the
-#: rounding scale of the values it came from: ~1e6 eps, far above the
-#: conversion's and the determinant's float64 rounding (see module docstring
-#: and :func:`hurwitz_det`), far below any physical margin
-CERT_RTOL = 1e-10
+#: rounding scale of the values it came from (the largest scale among its
+#: sub-box's nodes, :func:`hurwitz_det`'s ``scale``): ~4500 eps, which covers
+#: the determinant's own rounding (a few eps of the scale) and coefficients
+#: that cancelled by up to ~1000x before it; the conversion's error (the
+#: inverse's norm to the power m, times eps) is added by the callers. A
+#: tolerance relative to the whole box's largest scale instead cost the
+#: example sweep's certificate up to 0.4 % of its margin (measured).
+CERT_RTOL = 1e-12
 
 
 @cache
@@ -71,6 +83,19 @@ def bernstein_coefficients(values, d: int, S: int):
     # (S, d+1, S, d+1, ...) -> (S, S, ..., d+1, d+1, ...)
     V = jnp.transpose(V, [2 * a for a in range(m)] + [2 * a + 1 for a in range(m)])
     return V.reshape((S**m,) + (d + 1,) * m)
+
+
+def box_max(values, d: int, S: int):
+    """``(S^m,)``: the largest of ``values`` (grid of :func:`bernstein_coefficients`)
+    over the nodes of each sub-box, in the same order (for rounding scales)."""
+    m = values.ndim
+    idx = np.arange(S)[:, None] * d + np.arange(d + 1)[None, :]
+    V = values
+    for ax in range(m):
+        V = jnp.take(V, jnp.asarray(idx.reshape(-1)), axis=2 * ax)
+        V = V.reshape(V.shape[: 2 * ax] + (S, d + 1) + V.shape[2 * ax + 1 :])
+    V = jnp.transpose(V, [2 * a for a in range(m)] + [2 * a + 1 for a in range(m)])
+    return jnp.max(V.reshape(S**m, -1), axis=1)
 
 
 def bernstein_min(values, d: int, S: int):

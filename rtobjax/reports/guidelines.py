@@ -97,12 +97,13 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from rtobjax.errors import InputError, safe
-from rtobjax.reports import performance
+from rtobjax.reports import performance, robustness
 
 __all__ = [
     "BANDS",
@@ -236,6 +237,9 @@ class Guidelines:
     slices: list[SliceResult]
     robust: list[RobustResult]
     claims: list[ClaimResult]
+    #: atlases with the robust group: regions under the [uncertainty] table
+    #: (rtobjax.reports.robustness)
+    uncertain: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return _jsonable(
@@ -247,6 +251,7 @@ class Guidelines:
                 "slices": [s.to_dict() for s in self.slices],
                 "robust": [r.to_dict() for r in self.robust],
                 "claims": [c.to_dict() for c in self.claims],
+                "uncertain": [u.to_dict() for u in self.uncertain],
             }
         )
 
@@ -920,8 +925,12 @@ def guidelines(
     bandwidth_metric: str | None = None,
     max_cutoff: float | None = None,
     margins: dict[str, float] | None = None,
+    min_probability: float = robustness.DEFAULTS["min_probability"],
+    min_margin: float = robustness.DEFAULTS["min_margin"],
 ) -> Guidelines:
-    """Everything for a list of open atlases: slices, robust regions, claims.
+    """Everything for a list of open atlases: slices, robust regions, claims,
+    and the regions under uncertainty of atlases with the robust group
+    (``min_probability``, ``min_margin``: :mod:`rtobjax.reports.robustness`).
     ``margins``: overrides of :data:`rtobjax.reports.performance.DEFAULTS`
     for atlases with the frequency group."""
     atlases = list(atlases)
@@ -929,6 +938,7 @@ def guidelines(
         raise InputError("guidelines: no atlas given")
     slices = []
     info = []
+    uncertain = []
     for a in atlases:
         ss = slice_guidelines(
             a,
@@ -939,6 +949,7 @@ def guidelines(
             margins=margins,
         )
         slices += ss
+        uncertain += robustness.uncertain_slices(a, min_probability, min_margin)
         info.append(
             {
                 "path": a.path,
@@ -959,10 +970,13 @@ def guidelines(
             "margins": {**performance.DEFAULTS, **(margins or {})},
             "soft_max_K_env": SOFT_MAX_K_ENV,
             "stiff_min_K_env": STIFF_MIN_K_ENV,
+            "min_probability": min_probability,
+            "min_margin": min_margin,
         },
         slices=slices,
         robust=robust_regions(slices),
         claims=check_claims(slices),
+        uncertain=uncertain,
     )
 
 
@@ -995,6 +1009,55 @@ def _pt(p):
 
 def _label(params, names):
     return ", ".join(f"{k}={_g(params[k])}" for k in names) or "(single slice)"
+
+
+def _unc_text(table) -> str:
+    parts = [f"{k} {next(iter(v))} {v[next(iter(v))]}" for k, v in table.items() if isinstance(v, dict)]
+    return "; ".join(parts) + f" ({table.get('samples', '?')} samples, seed {table.get('seed', 0)})"
+
+
+def _upt(p, lead):
+    if p is None:
+        return "none"
+    worst = ", ".join(
+        f"{k[6:]}={_g(v)}" for k, v in p.items() if k.startswith("worst_") and k != "worst_spectral_abscissa"
+    )
+    return (
+        f"({_g(p['g_d'])}, {_g(p['g_r'])}): {lead}; P(stable) = {_g(p['stable_probability'], 4)} "
+        f"[{_g(p['stable_probability_lower'], 4)}, {_g(p['stable_probability_upper'], 4)}], certified margin "
+        f"[{_g(p['robust_margin'], 4)}, {_g(p['robust_margin_upper'], 4)}], worst sa = "
+        f"{_g(p['worst_spectral_abscissa'])} 1/s at {worst}"
+    )
+
+
+def _uncertain_markdown(g: Guidelines, h: str) -> list[str]:
+    o = g.options
+    L = [
+        f"{h}# Robust regions under uncertain parameters (robust group)",
+        "",
+        f"By probability: stable_probability >= {o['min_probability']:g} over the samples (best: the largest "
+        "lower end of the 95 % Wilson interval). By certified margin: robust_margin >= "
+        f"{o['min_margin']:g}, i.e. every member of the uncertainty box scaled by that factor is proven stable "
+        "(best: the largest certified margin, ties by the most negative worst-case spectral abscissa).",
+        "",
+        "| atlas | slice | uncertainty | P-region % (<< / ~ / >>) | best by probability | margin-region % "
+        "(<< / ~ / >>) | best by certified margin | margin gap median / max |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for u in g.uncertain:
+        lab = ", ".join(f"{k}={_g(v)}" for k, v in u.params.items() if k not in u.uncertainty) or "-"
+
+        def bands(rows):
+            return " / ".join(_pct(b["fraction"]) for b in rows)
+
+        L.append(
+            f"| {Path(u.atlas).name} | {lab} | {_unc_text(u.uncertainty)} | {_pct(u.probability_fraction)} "
+            f"({bands(u.probability_bands)}) | {_upt(u.best_by_probability, 'best by probability')} | "
+            f"{_pct(u.margin_fraction)} ({bands(u.margin_bands)}) | {_upt(u.best_by_margin, 'best by margin')} | "
+            f"{_g(u.margin_gap_median)} / {_g(u.margin_gap_max)} |"
+        )
+    L.append("")
+    return L
 
 
 def to_markdown(g: Guidelines, level: int = 2) -> str:
@@ -1044,6 +1107,8 @@ def to_markdown(g: Guidelines, level: int = 2) -> str:
             f"({_pct(top['stable_fraction'])} % of the band)."
         )
     L.append("")
+    if g.uncertain:
+        L += _uncertain_markdown(g, h)
     L += [
         f"{h}# Verdicts on the paper's claims",
         "",
