@@ -14,7 +14,8 @@ such as ``J_n`` included) stays at the design point.
 - ``worst_spectral_abscissa``: the largest real part of the poles over the
   samples, then refined by projected gradient ascent (``jax.grad`` through
   the roots, steps along the gradient's sign pattern scaled by its largest
-  entry, shrinking geometrically) from the ``worst_starts`` worst samples,
+  entry, shrinking geometrically) from the ``worst_starts`` worst samples and
+  the box's 2^m vertices (m <= 6),
   inside the box at factor 1 (the ranges); the parameter values that reach
   it are returned too.
 - ``robust_margin``: the largest ``k`` such that every member of the box
@@ -404,6 +405,10 @@ def _sample_metrics(p, loop, unc, opts):
     K = min(int(opts["worst_starts"]), n)
     top, idx = _top(sa, K)
     u_s = jnp.clip(jax.vmap(lambda q: _u_of(unc, q))(samples[idx]), -1, 1)
+    # and the box's vertices, where a monotone dependence puts the worst case
+    m = len(unc.fields)
+    verts = np.array(np.meshgrid(*[[-1.0, 1.0]] * m, indexing="ij")).reshape(m, -1).T if m <= 6 else np.zeros((0, m))
+    u_s = jnp.concatenate([u_s, jnp.asarray(verts, u_s.dtype)])
 
     def f(u):
         return _abscissa(char_poly(loop, _member(p, unc.fields, _to_q(unc, u))))
@@ -422,8 +427,11 @@ def _sample_metrics(p, loop, unc, opts):
         u = jnp.clip(u + eta * gr / jnp.where(scale > 0, scale, 1), -1, 1)
         return u, best_v, best_u
 
-    v0 = jnp.full((K,), -jnp.inf, C.dtype)
-    _, bv, bu = jax.lax.fori_loop(0, int(opts["ascent_steps"]), ascend, (u_s, v0, u_s))
+    v0 = jnp.full((u_s.shape[0],), -jnp.inf, C.dtype)
+    u_end, bv, bu = jax.lax.fori_loop(0, int(opts["ascent_steps"]), ascend, (u_s, v0, u_s))
+    v_end = jax.vmap(f)(u_end)  # the loop scores each point before its step: score the last one too
+    better = v_end > bv
+    bv, bu = jnp.where(better, v_end, bv), jnp.where(better[:, None], u_end, bu)
     j = jnp.argmax(bv)
     refined, q_ref = bv[j], _to_q(unc, bu[j])
     use_ref = refined > top[0]
