@@ -64,7 +64,6 @@ from rtobjax.numerics.bernstein import (
     bernstein_coefficients,
     bernstein_inverse,
     bernstein_min,
-    box_max,
     hurwitz_det,
     split,
 )
@@ -238,9 +237,19 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
     cap = float(min(opts["max_margin"], unc.k_cap))
     amp = float(np.abs(bernstein_inverse(d)).sum(axis=1).max()) ** m
     eps = float(jnp.finfo(dt).eps)
-    # the rounding tolerance of a Bernstein minimum, relative to the values' scale
+    # rounding tolerances relative to the values' scales: per node for Delta
+    # (mapped to each Bernstein coefficient through |M^-1|, and split with it),
+    # through the conversion's norm for the multi-affine lead and c[n]
+    rel_node = CERT_RTOL + 64 * eps
     rel = CERT_RTOL + 64 * eps * amp
-    poly = jax.vmap(lambda q: _scaled_poly(loop, p, unc.fields, mult, q))
+    # s -> alpha s with alpha a power of two near the nominal roots' geometric
+    # mean modulus |c_n / c_0|^(1/n): the same exact scaling at every member,
+    # so Delta stays a polynomial of the members, but its Hurwitz matrix is
+    # balanced and Hadamard's bound (hurwitz_det's scale) is near |Delta|
+    ratio = jnp.abs(c_nom[-1] / jnp.where(c_nom[0] != 0, c_nom[0], 1.0))
+    e_alpha = jnp.round(jnp.log2(jnp.where(ratio > 0, ratio, 1.0)) / n)
+    powers = jnp.exp2(e_alpha * jnp.arange(n, -1, -1, dtype=dt))
+    poly = jax.vmap(lambda q: _scaled_poly(loop, p, unc.fields, mult, q) * powers)
     R = int(opts["refinements"])
     nb = S**m + R
     corners = np.array(np.meshgrid(*[[0, 1]] * m, indexing="ij")).reshape(m, -1).T  # (2^m, m)
@@ -249,9 +258,11 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
     branches = [lambda b, t, a=a: split(b, a, t) for a in range(m)]
     tol_gap = float(opts["gap"])
 
-    def corner_up(b, lo_b, hi_b, tol):
-        """Least box factor of a corner of box ``b`` where Delta < -tol (inf if none)."""
-        val = b[cidx]
+    def corner_up(b, tb, lo_b, hi_b):
+        """Least box factor of a corner of box ``b`` where Delta is below minus
+        its error bound ``tb`` (inf if none): a corner coefficient is the
+        value there."""
+        val, tol = b[cidx], tb[cidx]
         q = jnp.where(jnp.asarray(corners) == 1, hi_b[None, :], lo_b[None, :])
         return jnp.min(jnp.where(jnp.isfinite(val) & (val < -tol), _norm(unc, q), jnp.inf))
 
@@ -274,7 +285,7 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
         # lead and c[n] are multi-affine: their least Bernstein coefficient is
         # a vertex value, exact; Delta's bound is refined below
         cert_la = (bernstein_min(lead.reshape(grid), d, S) > tol_l) & (bernstein_min(a0.reshape(grid), d, S) > tol_0)
-        bad = (lead < -tol_l) | (a0 < -tol_0) | (D < -rel * sc) | ~jnp.isfinite(D)
+        bad = (lead < -tol_l) | (a0 < -tol_0) | (D < -rel_node * sc) | ~jnp.isfinite(D)
         up = jnp.min(jnp.where(bad, _norm(unc, Q), jnp.inf))
 
         # branch and bound on Delta: split the box with the least bound (at the
@@ -288,11 +299,12 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
         bhi = jnp.concatenate([E[rows, sub + 1], jnp.ones((R, m), dt)])
         coef = bernstein_coefficients(D.reshape(grid), d, S)
         coef = jnp.concatenate([coef, jnp.full((R,) + coef.shape[1:], jnp.inf, dt)])
-        # each box's bound is taken relative to the rounding scale of its own
-        # nodes (a child keeps its parent's: de Casteljau's convex combinations
-        # do not grow the error)
-        tolb = jnp.concatenate([rel * box_max(sc.reshape(grid), d, S), jnp.ones((R,), dt)])
-        bounds = jnp.min(coef.reshape(nb, -1), axis=1) - tolb
+        # each Bernstein coefficient carries its own error bound T (|M^-1|
+        # applied to the nodes' bounds; a split maps both by de Casteljau,
+        # whose convex combinations keep T a bound)
+        T = bernstein_coefficients(rel_node * sc.reshape(grid), d, S, absolute=True)
+        T = jnp.concatenate([T, jnp.zeros((R,) + T.shape[1:], dt)])
+        bounds = jnp.min((coef - T).reshape(nb, -1), axis=1)
         span = jnp.where(lg, jnp.log(hi_k / lo_k), hi_k - lo_k)
         span = jnp.where(span > 0, span, 1.0)
 
@@ -301,25 +313,25 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
             return (i < R) & (jnp.min(bounds) <= 0) & ~jnp.isfinite(upb) & cert_la & ~jnp.isfinite(up)
 
         def refine(state):
-            i, coef, blo, bhi, bounds, upb, tolb = state
+            i, coef, blo, bhi, bounds, upb, T = state
             j = jnp.argmin(bounds)
-            tj = tolb[j]
             lo_j, hi_j = blo[j], bhi[j]
             a = jnp.argmax(jnp.where(lg, jnp.log(hi_j / lo_j), hi_j - lo_j) / span)
             la, ha = lo_j[a], hi_j[a]
             mid = jnp.where(lg[a], jnp.sqrt(la * ha), 0.5 * (la + ha))
             t = jnp.clip((mid - la) / jnp.where(ha > la, ha - la, 1.0), 0.0, 1.0)
             left, right = jax.lax.switch(a, branches, coef[j], t)
+            tl, tr = jax.lax.switch(a, branches, T[j], t)
             slot = S**m + i
             hl, lr = hi_j.at[a].set(mid), lo_j.at[a].set(mid)
             coef = coef.at[j].set(left).at[slot].set(right)
             blo, bhi = blo.at[slot].set(lr), bhi.at[j].set(hl).at[slot].set(hi_j)
-            bounds = bounds.at[j].set(jnp.min(left) - tj).at[slot].set(jnp.min(right) - tj)
-            tolb = tolb.at[slot].set(tj)
-            upb = jnp.minimum(corner_up(left, lo_j, hl, tj), corner_up(right, lr, hi_j, tj))
-            return i + 1, coef, blo, bhi, bounds, upb, tolb
+            T = T.at[j].set(tl).at[slot].set(tr)
+            bounds = bounds.at[j].set(jnp.min(left - tl)).at[slot].set(jnp.min(right - tr))
+            upb = jnp.minimum(corner_up(left, tl, lo_j, hl), corner_up(right, tr, lr, hi_j))
+            return i + 1, coef, blo, bhi, bounds, upb, T
 
-        init = (jnp.int32(0), coef, blo, bhi, bounds, jnp.asarray(jnp.inf, dt), tolb)
+        init = (jnp.int32(0), coef, blo, bhi, bounds, jnp.asarray(jnp.inf, dt), T)
         _, coef, blo, bhi, bounds, upb, _ = jax.lax.while_loop(more, refine, init)
         cert = cert_la & (jnp.min(bounds) > 0) & ~jnp.isfinite(up)
         jw = jnp.argmin(bounds)

@@ -32,20 +32,18 @@ __all__ = [
     "bernstein_inverse",
     "bernstein_coefficients",
     "bernstein_min",
-    "box_max",
     "split",
     "hurwitz_det",
     "CERT_RTOL",
 ]
 
-#: a Bernstein minimum counts as positive only above this fraction of the
-#: rounding scale of the values it came from (the largest scale among its
-#: sub-box's nodes, :func:`hurwitz_det`'s ``scale``): ~4500 eps, which covers
-#: the determinant's own rounding (a few eps of the scale) and coefficients
-#: that cancelled by up to ~1000x before it; the conversion's error (the
-#: inverse's norm to the power m, times eps) is added by the callers. A
-#: tolerance relative to the whole box's largest scale instead cost the
-#: example sweep's certificate up to 0.4 % of its margin (measured).
+#: a value's error bound, as a fraction of its rounding scale
+#: (:func:`hurwitz_det`'s ``scale``): ~4500 eps, which covers the
+#: determinant's own rounding (a few eps of the scale) and coefficients that
+#: cancelled by up to ~1000x before it. The callers map the nodes' bounds to
+#: each Bernstein coefficient through ``|M^-1|`` (a tolerance relative to the
+#: whole box's largest scale instead cost the example sweep's certificate up
+#: to 0.4 % of its margin, and the two_inertia loop's 4-30 %: measured).
 CERT_RTOL = 1e-12
 
 
@@ -61,18 +59,21 @@ def bernstein_inverse(d: int) -> np.ndarray:
     return np.linalg.inv(M)
 
 
-def bernstein_coefficients(values, d: int, S: int):
+def bernstein_coefficients(values, d: int, S: int, absolute: bool = False):
     """Tensor Bernstein coefficients of each of the ``S^m`` sub-boxes:
     ``(S^m,) + (d+1,) * m``, sub-boxes in C order of their grid position.
 
     ``values``: ``(S d + 1,) * m`` values of a polynomial of degree <= ``d``
     in each variable on a grid whose nodes are equispaced within each
-    sub-box (sub-box ``s`` of an axis spans nodes ``s d .. s d + d``)."""
+    sub-box (sub-box ``s`` of an axis spans nodes ``s d .. s d + d``).
+    ``absolute``: apply ``|M^-1|`` instead, which maps per-node error bounds
+    to bounds on each coefficient's error."""
     m = values.ndim
     G = S * d + 1
     if values.shape != (G,) * m:
         raise ValueError(f"values must have shape {(G,) * m}, got {values.shape}")
-    Minv = jnp.asarray(bernstein_inverse(d), values.dtype)
+    Minv = bernstein_inverse(d)
+    Minv = jnp.asarray(np.abs(Minv) if absolute else Minv, values.dtype)
     idx = np.arange(S)[:, None] * d + np.arange(d + 1)[None, :]  # (S, d+1): sub-box s, node j
     V = values
     for ax in range(m):
@@ -83,19 +84,6 @@ def bernstein_coefficients(values, d: int, S: int):
     # (S, d+1, S, d+1, ...) -> (S, S, ..., d+1, d+1, ...)
     V = jnp.transpose(V, [2 * a for a in range(m)] + [2 * a + 1 for a in range(m)])
     return V.reshape((S**m,) + (d + 1,) * m)
-
-
-def box_max(values, d: int, S: int):
-    """``(S^m,)``: the largest of ``values`` (grid of :func:`bernstein_coefficients`)
-    over the nodes of each sub-box, in the same order (for rounding scales)."""
-    m = values.ndim
-    idx = np.arange(S)[:, None] * d + np.arange(d + 1)[None, :]
-    V = values
-    for ax in range(m):
-        V = jnp.take(V, jnp.asarray(idx.reshape(-1)), axis=2 * ax)
-        V = V.reshape(V.shape[: 2 * ax] + (S, d + 1) + V.shape[2 * ax + 1 :])
-    V = jnp.transpose(V, [2 * a for a in range(m)] + [2 * a + 1 for a in range(m)])
-    return jnp.max(V.reshape(S**m, -1), axis=1)
 
 
 def bernstein_min(values, d: int, S: int):
@@ -139,8 +127,17 @@ def hurwitz_det(c):
     coefficients are affine in each parameter has a ``Delta_{n-1}`` of degree
     <= n-1 in each, which :func:`bernstein_min` bounds.
 
-    Closed form for n <= 4; Gaussian elimination with partial pivoting
-    (unrolled, pure jnp) above."""
+    Closed form for n <= 4. Above, the product of the Routh array's first
+    column ``r_1 ... r_{n-1}`` (``r_k = Delta_k / Delta_{k-1}``, so the
+    product telescopes to ``Delta_{n-1}``) where its pivots ``r_1 .. r_{n-2}``
+    are > 0, with the scale ``|Delta| (n + sum_k s_k / |r_k|)`` from the
+    array's propagated rounding scales ``s_k``
+    (:func:`rtobjax.numerics.polynomial.routh`): near the stability
+    boundary, where only ``Delta_{n-1}`` vanishes, that is the determinant's
+    own error level, where Hadamard's bound can exceed it by ten orders
+    (measured on the two_inertia loop, n = 6: the certificate stopped 15-30 %
+    short of the brute-force margin). Elsewhere, Gaussian elimination with
+    partial pivoting (unrolled, pure jnp) and Hadamard's bound."""
     c = jnp.asarray(c)
     n = c.shape[0] - 1
     if n < 2:
@@ -154,6 +151,22 @@ def hurwitz_det(c):
         a4, a3, a2, a1, a0 = c
         t1, t2, t3 = a1 * a2 * a3, a0 * a3 * a3, a4 * a1 * a1
         return t1 - t2 - t3, jnp.abs(t1) + jnp.abs(t2) + jnp.abs(t3)
+    from rtobjax.numerics.polynomial import _routh_core
+
+    det_lu, scale_lu = _hurwitz_lu(c)
+    # normalised first column R_k = g_k r_k (g_k exact powers of two) and the
+    # rounding scales S_k of R_k
+    R, S, g = _routh_core(c, jnp.abs(c))
+    R, S, g = jnp.stack(R[1:n]), jnp.stack(S[1:n]), jnp.stack(g[1:n])
+    ok = jnp.all(R[:-1] > 0) & jnp.all(jnp.isfinite(R)) & (R[-1] != 0)
+    Rs = jnp.where(ok, R, 1.0)
+    prod = jnp.prod(Rs) / jnp.prod(g)
+    scale_r = jnp.abs(prod) * (n + jnp.sum(S / jnp.abs(Rs)))
+    return jnp.where(ok, prod, det_lu), jnp.where(ok, scale_r, scale_lu)
+
+
+def _hurwitz_lu(c):
+    n = c.shape[0] - 1
     k = n - 1
     # H[i, j] = c[2 (j + 1) - i - 1] (a_{n-1}, a_{n-3}, ... in row 0), 0 outside
     rows = []
