@@ -81,7 +81,7 @@ DEFAULT_OPTIONS = {
     "max_margin": 4.0,  # k_cap: the largest box factor searched
     "subdivisions": 2,  # sub-boxes per uncertain field in the certificate
     "margin_iterations": 40,  # most bisection steps on log k
-    "refinements": 256,  # most branch-and-bound splits of the certificate per box
+    "refinements": 1024,  # most branch-and-bound splits of the certificate per box
     "gap": 1e-3,  # the bisection stops at upper / lower - 1 <= gap
     "worst_starts": 4,  # gradient-ascent starts (the worst samples)
     "ascent_steps": 30,
@@ -343,14 +343,16 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
     kmin = cap * 1e-6
 
     # geometric bisection on k in [lo, hi]; the bracket's top drops to the
-    # least unstable member found; stops when hi / lo - 1 <= gap / 2
+    # least unstable member found; stops when hi / lo - 1 <= gap / 2. While
+    # nothing is certified the trial k is hi / 4 (margins are rarely far below
+    # the least unstable member known), down to kmin; then the geometric mean
     def open_(carry):
         i, lo, hi, up, _ = carry
         return (i < int(opts["margin_iterations"])) & ~cert_cap & (hi > lo * (1 + 0.5 * tol_gap))
 
     def step(carry):
         i, lo, hi, up, cand = carry
-        k = jnp.sqrt(jnp.maximum(lo, kmin) * hi)
+        k = jnp.where(lo > 0, jnp.sqrt(lo * hi), jnp.maximum(0.25 * hi, kmin))
         cert, up_k, cand_k = at(k)
         up = jnp.minimum(up, up_k)
         hi = jnp.minimum(jnp.where(cert, hi, k), up)
@@ -466,8 +468,16 @@ def _sample_metrics(p, loop, unc, opts):
 
 
 def _with_margin(out, p, loop, unc, opts, mult, up_mc):
-    lower, upper = _margin(loop, p, unc, mult, opts, char_poly(loop, p), up_mc)
     ok, stable = out["valid"], out["stable"]
+    c_nom = char_poly(loop, p)
+    zero = jnp.zeros((), c_nom.dtype)
+    # an unstable design point has margin 0: skip the search (a real branch
+    # under lax.map; both sides run under vmap)
+    lower, upper = jax.lax.cond(
+        stable & ok,
+        lambda: _margin(loop, p, unc, mult, opts, c_nom, up_mc),
+        lambda: (zero, zero),
+    )
     nan = jnp.asarray(jnp.nan, lower.dtype)
     out = dict(out)
     out["robust_margin"] = jnp.where(ok, jnp.where(stable, lower, 0.0), nan)
