@@ -121,7 +121,10 @@ def wilson(x, n, z=Z95):
     den = n + z * z
     centre = (x + z * z / 2) / den
     half = z * jnp.sqrt(jnp.maximum(x * (n - x) / n, 0) + z * z / 4) / den
-    return jnp.clip(centre - half, 0, 1), jnp.clip(centre + half, 0, 1)
+    # exact ends at x = 0 and x = n (the formula's are, up to rounding)
+    lo = jnp.where(x <= 0, 0.0, jnp.clip(centre - half, 0, 1))
+    hi = jnp.where(x >= n, 1.0, jnp.clip(centre + half, 0, 1))
+    return lo, hi
 
 
 def _member(p, fields, q):
