@@ -23,6 +23,7 @@ SECTIONS: dict[str, str] = {
     "kernels": ".kernels",
     "frequency": ".frequency",
     "tune": ".tune",
+    "robust": ".robust",
 }
 
 
