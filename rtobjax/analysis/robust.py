@@ -84,7 +84,7 @@ DEFAULT_OPTIONS = {
     "refinements": 1024,  # most branch-and-bound splits of the certificate per box
     "gap": 1e-3,  # the bisection stops at upper / lower - 1 <= gap
     "worst_starts": 4,  # gradient-ascent starts (the worst samples)
-    "ascent_steps": 30,
+    "ascent_steps": 20,
 }
 
 
@@ -342,7 +342,6 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
         return cert, jnp.minimum(up, upb), cand
 
     capv = jnp.asarray(cap, dt)
-    cert_cap, up_cap, cand_cap = at(capv)
     kmin = cap * 1e-6
 
     # geometric bisection on k in [lo, hi]; the bracket's top drops to the
@@ -351,19 +350,21 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
     # the least unstable member known), down to kmin; then the geometric mean
     def open_(carry):
         i, lo, hi, up, _ = carry
-        return (i < int(opts["margin_iterations"])) & ~cert_cap & (hi > lo * (1 + 0.5 * tol_gap))
+        return (i == 0) | ((i < int(opts["margin_iterations"])) & (lo < capv) & (hi > lo * (1 + 0.5 * tol_gap)))
 
     def step(carry):
         i, lo, hi, up, cand = carry
-        k = jnp.where(lo > 0, jnp.sqrt(lo * hi), jnp.maximum(0.25 * hi, kmin))
+        # the first trial is the cap itself (the one place at() is traced)
+        k = jnp.where(i == 0, capv, jnp.where(lo > 0, jnp.sqrt(lo * hi), jnp.maximum(0.25 * hi, kmin)))
         cert, up_k, cand_k = at(k)
         up = jnp.minimum(up, up_k)
         hi = jnp.minimum(jnp.where(cert, hi, k), up)
         return i + 1, jnp.where(cert, k, lo), hi, up, jnp.where(cert, cand, cand_k)
 
     zero = jnp.zeros((), dt)
-    up0 = jnp.minimum(up_cap, up_mc)
-    _, lo, hi, up, cand = jax.lax.while_loop(open_, step, (jnp.int32(0), zero, jnp.minimum(capv, up0), up0, cand_cap))
+    up0 = jnp.minimum(up_mc, jnp.inf)
+    _, lo, hi, up, cand = jax.lax.while_loop(open_, step, (jnp.int32(0), zero, capv, up0, jnp.asarray(unc.nominal, dt)))
+    cert_cap = lo >= capv
 
     # the ray from the design point through the centre of the worst box
     u_c = _u_of(unc, cand)
@@ -440,7 +441,7 @@ def _sample_metrics(p, loop, unc, opts):
         best_u = jnp.where(better[:, None], u, best_u)
         gr = jnp.where(jnp.isfinite(gr), gr, 0)
         scale = jnp.max(jnp.abs(gr), axis=1, keepdims=True)
-        eta = 0.25 * 0.8**i
+        eta = 0.25 * 0.72**i
         u = jnp.clip(u + eta * gr / jnp.where(scale > 0, scale, 1), -1, 1)
         return u, best_v, best_u
 
