@@ -58,6 +58,14 @@ def _tiny_large_sweep(scratch: Path):
     p.write_text(text)
 
 
+def _small_uncertain_sweep(scratch: Path):
+    """The robust example with 5 x 5 designs and 200 samples (same file, same name)."""
+    p = scratch / "sweeps" / "paper_uncertain.toml"
+    text = p.read_text()
+    assert text.count("151]") == 2 and "samples = 10000" in text, p
+    p.write_text(text.replace("151]", "5]").replace("samples = 10000", "samples = 200"))
+
+
 def _same_guidelines_as_the_paper_job(scratch: Path):
     # `rtobjax paper` writes what `rtobjax guidelines` writes for its four atlases
     for name in ("GUIDELINES.md", "guidelines.json"):
@@ -130,6 +138,15 @@ RULES: dict[str, Rule] = {
         check=_large_atlas_is_whole,
     ),
     "rtobjax simulate --preset hard --set J=0.0072 --set K_p=0.1,400 -o traj.h5 --plot fig8.png": Rule(),
+    "rtobjax sweep sweeps/paper_uncertain.toml -o results/robust/paper_uncertain.h5": Rule(
+        "",
+        "as written, on the same file with 5 x 5 designs and 200 samples (151 x 151 x 10,000 take ~1 min)",
+        prepare=_small_uncertain_sweep,
+    ),
+    "rtobjax guidelines results/robust/paper_uncertain.h5 -o results/robust/guidelines.md --json "
+    "results/robust/guidelines.json --robust-plot results/robust/paper_uncertain.png": Rule(
+        writes=("results/robust/paper_uncertain.png",)
+    ),
     "rtobjax guidelines A.h5 [B.h5 ...] [-o OUT.md] [--json OUT.json] [--kp-factor 2] [--min-bandwidth X] "
     "[--max-cutoff G]": Rule(
         "rtobjax guidelines results/paper/atlases/fig4_soft.h5 results/paper/atlases/fig6_hard.h5 "

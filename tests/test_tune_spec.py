@@ -45,6 +45,7 @@ def test_good_file_parses_to_its_parts():
     [
         (('maximize = "force_bandwidth"', 'maximize = "no_such"'), "tune.maximize"),
         (('maximize = "force_bandwidth"', 'maximize = "stable"'), "tune.maximize"),
+        (('maximize = "force_bandwidth"', 'maximize = "stable_probability"'), "tune.maximize"),
         (('maximize = "force_bandwidth"', 'maximize = "force_bandwidth"\nminimize = "force_peak"'), "tune"),
         (('"gain_margin >= 6"', '"gain_margin >> 6"'), "tune.constraints[1]"),
         (('"gain_margin >= 6"', '"gain_margin >= six"'), "tune.constraints[1]"),

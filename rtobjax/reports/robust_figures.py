@@ -72,7 +72,11 @@ def robust_figure(atlas, u, min_probability=0.99, min_margin=1.0, size_px=(2100,
         leg = ax.legend(loc="lower left", fontsize="x-small", framealpha=0.85)
         leg.get_frame().set_facecolor("0.85")
     axs[0].set_ylabel("$g_{RTOB}$ [rad/s]")
-    unc = "; ".join(f"{k}: {next(iter(v))} {v[next(iter(v))]}" for k, v in u.uncertainty.items() if isinstance(v, dict))
+    unc = "; ".join(
+        f"{k} (design {u.params[k]:g}): {next(iter(v))} {v[next(iter(v))]}"
+        for k, v in u.uncertainty.items()
+        if isinstance(v, dict) and k in u.params
+    )
     fixed = {k: v for k, v in u.params.items() if k not in u.uncertainty and k not in ("g_d", "g_r")}
     fig.suptitle(
         f"{atlas.attrs.get('sweep_name', '')}: robustness under uncertain parameters\n"

@@ -203,6 +203,9 @@ def parse_tune(text: str, source: str = "<string>", default_name: str = "tune") 
             err(key, f"metric {mname!r} is not computed for loop {loop.name!r}")
         if kind is not None and m.kind != kind:
             err(key, f"metric {mname!r} is {m.kind}; expected a {kind} metric")
+        if GROUPS[m.group].uncertain:
+            err(key, f"metric {mname!r} needs a sweep's [uncertainty] table; tune files do not support the "
+                f"{m.group!r} group (give the uncertain values as [[cases]])")  # fmt: skip
         return m
 
     senses = [s for s in ("maximize", "minimize") if s in tu]
