@@ -208,17 +208,8 @@ def _box(unc, k):
 
 
 def _norm(unc, q):
-    v, lo, hi = (jnp.asarray(x) for x in (unc.nominal, unc.lo, unc.hi))
-    lg = jnp.asarray(unc.log)
-    up = q >= v
-    end = jnp.where(up, hi, lo)
-    den = jnp.where(end != v, end - v, 1.0)
-    t_lin = (q - v) / den
-    ratio = jnp.where(lg, jnp.maximum(q, 1e-300) / v, 2.0)
-    lden = jnp.where(lg & (end != v), jnp.log(jnp.where(lg, end, 2.0) / v), 1.0)
-    t_log = jnp.log(ratio) / lden
-    t = jnp.where(lg, t_log, t_lin)
-    return jnp.max(jnp.where(q == v, 0.0, t), axis=-1)
+    """Box factor of members ``q`` (..., m): the least ``k`` whose box holds them."""
+    return jnp.max(jnp.abs(_u_of(unc, q)), axis=-1)
 
 
 def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
@@ -391,7 +382,8 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
 
 
 def _u_of(unc, q):
-    """Normalised signed box coordinates of a member ``q`` (m,)."""
+    """Normalised signed box coordinates of members ``q`` (..., m): ``|u|`` is
+    the box factor that reaches ``q`` in each field, the sign its side."""
     v, lo, hi = (jnp.asarray(x) for x in (unc.nominal, unc.lo, unc.hi))
     lg = jnp.asarray(unc.log)
     up = q >= v
