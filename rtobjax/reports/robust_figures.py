@@ -39,7 +39,7 @@ def robust_figure(atlas, u, min_probability=0.99, min_margin=1.0, size_px=(2100,
 
     fig = _new_fig(size_px, dpi)
     axs = fig.subplots(1, 3, sharey=True)
-    fig.subplots_adjust(left=0.05, right=0.97, bottom=0.16, top=0.8, wspace=0.28)
+    fig.subplots_adjust(left=0.05, right=0.95, bottom=0.14, top=0.77, wspace=0.3)
     lt = max(1.0, float(np.nanpercentile(np.abs(W), 5))) if np.isfinite(W).any() else 1.0
     wmax = float(np.nanmax(np.abs(W[np.isfinite(W)]))) if np.isfinite(W).any() else 1.0
     panels = [
@@ -80,7 +80,7 @@ def robust_figure(atlas, u, min_probability=0.99, min_margin=1.0, size_px=(2100,
     fixed = {k: v for k, v in u.params.items() if k not in u.uncertainty and k not in ("g_d", "g_r")}
     fig.suptitle(
         f"{atlas.attrs.get('sweep_name', '')}: robustness under uncertain parameters\n"
-        f"uncertain: {unc} ({u.uncertainty.get('samples', '?')} samples); "
+        f"uncertain: {unc} ({u.uncertainty.get('samples', '?')} samples)\n"
         f"design: {_fixed_text(fixed, atlas.units)}",
         fontsize="medium",
     )
