@@ -210,7 +210,7 @@ def _first_crossing(designs, D, cap, steps=24, bisect=32):
     D = np.broadcast_to(D, (len(K_p),) + np.shape(D)[-2:])
 
     def unstable(t):  # t: (N, n)
-        q = np.asarray(R._to_q(unc, jnp.asarray(t[..., None] * D)))
+        q = np.asarray(unc.to_q(jnp.asarray(t[..., None] * D)))
         return sa_np(q, K_p, g_d, g_r) >= 0
 
     ts = np.linspace(0, cap, steps + 1)[1:]

@@ -151,7 +151,7 @@ def affine_multipliers(loop, unc, designs, rtol: float = 1e-7) -> tuple[int, ...
     rng = np.random.default_rng(1)
     m = len(unc.fields)
     k = min(1.0, unc.k_cap)
-    lo, hi = unc.box(k)
+    lo, hi = (np.asarray(x) for x in unc.box(k))
     out = []
     for j, name in enumerate(unc.fields):
         found = None
@@ -184,32 +184,6 @@ def affine_multipliers(loop, unc, designs, rtol: float = 1e-7) -> tuple[int, ...
             )
         out.append(found)
     return tuple(out)
-
-
-def _to_q(unc, u):
-    """Members from signed normalised box coordinates ``u`` (..., m): ``|u|``
-    is the box factor (1: the ranges)."""
-    v, lo, hi = (jnp.asarray(x) for x in (unc.nominal, unc.lo, unc.hi))
-    lg = jnp.asarray(unc.log)
-    end = jnp.where(u >= 0, hi, lo)
-    a = jnp.abs(u)
-    lin = v + a * (end - v)
-    lgq = v * jnp.exp(a * (jnp.log(jnp.where(lg, end, 1.0)) - jnp.log(jnp.where(lg, v, 1.0))))
-    return jnp.where(lg, lgq, lin)
-
-
-def _box(unc, k):
-    v, lo, hi = (jnp.asarray(x) for x in (unc.nominal, unc.lo, unc.hi))
-    lg = jnp.asarray(unc.log)
-    safe = lambda x: jnp.log(jnp.where(lg, x, 1.0))  # noqa: E731
-    lo_k = jnp.where(lg, v * jnp.exp(k * (safe(lo) - safe(v))), v + k * (lo - v))
-    hi_k = jnp.where(lg, v * jnp.exp(k * (safe(hi) - safe(v))), v + k * (hi - v))
-    return lo_k, hi_k
-
-
-def _norm(unc, q):
-    """Box factor of members ``q`` (..., m): the least ``k`` whose box holds them."""
-    return jnp.max(jnp.abs(_u_of(unc, q)), axis=-1)
 
 
 def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
@@ -258,16 +232,17 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
         value there."""
         val, tol = b[cidx], tb[cidx]
         q = jnp.where(jnp.asarray(corners) == 1, hi_b[None, :], lo_b[None, :])
-        return jnp.min(jnp.where(jnp.isfinite(val) & (val < -tol), _norm(unc, q), jnp.inf))
+        return jnp.min(jnp.where(jnp.isfinite(val) & (val < -tol), unc.norm(q), jnp.inf))
 
     def at(k):
         """(certified, least unstable factor found, the worst box's centre) at ``k``."""
-        lo_k, hi_k = _box(unc, k)
-        e0, e1 = jnp.asarray(e[s_idx]), jnp.asarray(e[s_idx + 1])
+        lo_k, hi_k = unc.box(k)
+        # sub-box edges (m, S+1), even in each field's scale
         r = jnp.where(lg, hi_k / lo_k, 1.0)[:, None]
-        edge0 = jnp.where(lg[:, None], lo_k[:, None] * r**e0, lo_k[:, None] + e0 * (hi_k - lo_k)[:, None])
-        edge1 = jnp.where(lg[:, None], lo_k[:, None] * r**e1, lo_k[:, None] + e1 * (hi_k - lo_k)[:, None])
-        w = (jnp.asarray(frac) - e0) / (e1 - e0)  # position within the sub-box, 0..1
+        ev = jnp.asarray(e)
+        E = jnp.where(lg[:, None], lo_k[:, None] * r**ev, lo_k[:, None] + ev * (hi_k - lo_k)[:, None])
+        edge0, edge1 = E[:, s_idx], E[:, s_idx + 1]
+        w = (frac - e[s_idx]) / (e[s_idx + 1] - e[s_idx])  # position within the sub-box, 0..1
         axes = edge0 + w * (edge1 - edge0)
         Q = jnp.stack(jnp.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, m)
         C = poly(Q)
@@ -280,14 +255,11 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
         # a vertex value, exact; Delta's bound is refined below
         cert_la = (bernstein_min(lead.reshape(grid), d, S) > tol_l) & (bernstein_min(a0.reshape(grid), d, S) > tol_0)
         bad = (lead < -tol_l) | (a0 < -tol_0) | (D < -rel_node * sc) | ~jnp.isfinite(D)
-        up = jnp.min(jnp.where(bad, _norm(unc, Q), jnp.inf))
+        up = jnp.min(jnp.where(bad, unc.norm(Q), jnp.inf))
 
         # branch and bound on Delta: split the box with the least bound (at the
         # midpoint of its widest side, in the field's scale) until every bound
         # is positive, an unstable corner turns up, or R splits are spent
-        E = jnp.where(
-            lg[:, None], lo_k[:, None] * r ** jnp.asarray(e), lo_k[:, None] + jnp.asarray(e) * (hi_k - lo_k)[:, None]
-        )
         rows = np.arange(m)[None, :]
         blo = jnp.concatenate([E[rows, sub], jnp.ones((R, m), dt)])
         bhi = jnp.concatenate([E[rows, sub + 1], jnp.ones((R, m), dt)])
@@ -353,17 +325,17 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
         return i + 1, jnp.where(cert, k, lo), hi, up, jnp.where(cert, cand, cand_k)
 
     zero = jnp.zeros((), dt)
-    up0 = jnp.minimum(up_mc, jnp.inf)
-    _, lo, hi, up, cand = jax.lax.while_loop(open_, step, (jnp.int32(0), zero, capv, up0, jnp.asarray(unc.nominal, dt)))
+    init = (jnp.int32(0), zero, capv, up_mc, jnp.asarray(unc.nominal, dt))
+    _, lo, _, up, cand = jax.lax.while_loop(open_, step, init)
     cert_cap = lo >= capv
 
     # the ray from the design point through the centre of the worst box
-    u_c = _u_of(unc, cand)
+    u_c = unc.coords(cand)
     t0 = jnp.max(jnp.abs(u_c))
     dirn = jnp.where(t0 > 0, u_c / jnp.where(t0 > 0, t0, 1), 0)
 
     def unstable(s):
-        q = _to_q(unc, s * dirn)
+        q = unc.to_q(s * dirn)
         return ~routh_stable(char_poly(loop, _member(p, unc.fields, q)))
 
     def ray(_, carry):
@@ -379,21 +351,6 @@ def _margin(loop, p, unc, mult, opts, c_nom, up_mc):
     lower = jnp.where(cert_cap, capv, lo)
     upper = jnp.where(cert_cap, jnp.inf, jnp.maximum(up, lower))
     return lower, upper
-
-
-def _u_of(unc, q):
-    """Normalised signed box coordinates of members ``q`` (..., m): ``|u|`` is
-    the box factor that reaches ``q`` in each field, the sign its side."""
-    v, lo, hi = (jnp.asarray(x) for x in (unc.nominal, unc.lo, unc.hi))
-    lg = jnp.asarray(unc.log)
-    up = q >= v
-    end = jnp.where(up, hi, lo)
-    den = jnp.where(end != v, end - v, 1.0)
-    lin = (q - v) / den
-    lden = jnp.where(lg & (end != v), jnp.log(jnp.where(lg, end, 2.0) / v), 1.0)
-    lgu = jnp.log(jnp.where(lg, jnp.maximum(q, 1e-300) / v, 2.0)) / lden
-    a = jnp.where(lg, lgu, lin)
-    return jnp.where(up, a, -a)
 
 
 def _sample_metrics(p, loop, unc, opts):
@@ -414,14 +371,14 @@ def _sample_metrics(p, loop, unc, opts):
     sa = jnp.where(jnp.isnan(sa), jnp.inf, sa)
     K = min(int(opts["worst_starts"]), n)
     top, idx = _top(sa, K)
-    u_s = jnp.clip(jax.vmap(lambda q: _u_of(unc, q))(samples[idx]), -1, 1)
+    u_s = jnp.clip(jax.vmap(lambda q: unc.coords(q))(samples[idx]), -1, 1)
     # and the box's vertices, where a monotone dependence puts the worst case
     m = len(unc.fields)
     verts = np.array(np.meshgrid(*[[-1.0, 1.0]] * m, indexing="ij")).reshape(m, -1).T if m <= 6 else np.zeros((0, m))
     u_s = jnp.concatenate([u_s, jnp.asarray(verts, u_s.dtype)])
 
     def f(u):
-        return _abscissa(char_poly(loop, _member(p, unc.fields, _to_q(unc, u))))
+        return _abscissa(char_poly(loop, _member(p, unc.fields, unc.to_q(u))))
 
     g = jax.vmap(jax.value_and_grad(f))
 
@@ -443,7 +400,7 @@ def _sample_metrics(p, loop, unc, opts):
     better = v_end > bv
     bv, bu = jnp.where(better, v_end, bv), jnp.where(better[:, None], u_end, bu)
     j = jnp.argmax(bv)
-    refined, q_ref = bv[j], _to_q(unc, bu[j])
+    refined, q_ref = bv[j], unc.to_q(bu[j])
     use_ref = refined > top[0]
     worst = jnp.where(use_ref, refined, top[0])
     q_worst = jnp.where(use_ref, q_ref, samples[idx[0]])
@@ -476,8 +433,8 @@ def _with_margin(out, p, loop, unc, opts, mult, up_mc):
     )
     nan = jnp.asarray(jnp.nan, lower.dtype)
     out = dict(out)
-    out["robust_margin"] = jnp.where(ok, jnp.where(stable, lower, 0.0), nan)
-    out["robust_margin_upper"] = jnp.where(ok, jnp.where(stable, upper, 0.0), nan)
+    out["robust_margin"] = jnp.where(ok, lower, nan)
+    out["robust_margin_upper"] = jnp.where(ok, upper, nan)
     return out
 
 

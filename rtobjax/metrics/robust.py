@@ -37,18 +37,23 @@ def worst_metric(loop, name: str) -> Metric:
     return Metric(f"{WORST_PREFIX}{name}", "float", f.unit, f"{f.meaning} at the worst-case member", _G)
 
 
+def _split(extra):
+    """``(uncertainty, options)`` from the engine's ``extra``."""
+    return extra["uncertainty"], {k: v for k, v in extra.items() if k != "uncertainty"}
+
+
 def _robust(loop, p, extra):
     from rtobjax.analysis.robust import robust_point
 
-    unc = extra["uncertainty"]
-    return robust_point(p, loop, unc, {k: v for k, v in extra.items() if k != "uncertainty"}, mult=unc.mult)
+    unc, opts = _split(extra)
+    return robust_point(p, loop, unc, opts, mult=unc.mult)
 
 
 def _robust_batch(loop, P, extra):
     from rtobjax.analysis.robust import robust_batch
 
-    unc = extra["uncertainty"]
-    return robust_batch(P, loop, unc, {k: v for k, v in extra.items() if k != "uncertainty"}, mult=unc.mult)
+    unc, opts = _split(extra)
+    return robust_batch(P, loop, unc, opts, mult=unc.mult)
 
 
 def _dynamic(spec) -> dict[str, str]:

@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import jax.numpy as jnp
 import numpy as np
 
 from rtobjax.loops.base import BOUNDS
@@ -75,23 +76,46 @@ class Uncertainty:
     def n(self) -> int:
         return self.samples.shape[0]
 
-    def box(self, k: float) -> tuple[np.ndarray, np.ndarray]:
-        """``(lo, hi)`` of the box scaled by ``k`` around the design value (numpy)."""
-        v = self.nominal
-        with np.errstate(divide="ignore"):
-            lg = np.where(self.log, v * np.exp(k * (np.log(self.lo) - np.log(v))), v + k * (self.lo - v))
-            hg = np.where(self.log, v * np.exp(k * (np.log(self.hi) - np.log(v))), v + k * (self.hi - v))
-        return lg, hg
+    # The box geometry, written once in jnp: traceable (k, u and q may be traced
+    # values of the robust group's kernel) and usable on numpy input.
 
-    def norm(self, q: np.ndarray) -> np.ndarray:
+    def box(self, k):
+        """``(lo, hi)`` (m,) of the box scaled by ``k`` around the design value."""
+        v, lo, hi, lg = self._consts()
+        safe = lambda x: jnp.log(jnp.where(lg, x, 1.0))  # noqa: E731
+        lo_k = jnp.where(lg, v * jnp.exp(k * (safe(lo) - safe(v))), v + k * (lo - v))
+        hi_k = jnp.where(lg, v * jnp.exp(k * (safe(hi) - safe(v))), v + k * (hi - v))
+        return lo_k, hi_k
+
+    def coords(self, q):
+        """Signed normalised box coordinates of members ``q`` (..., m): ``|u|`` is
+        the box factor that reaches ``q`` in each field, the sign its side."""
+        v, lo, hi, lg = self._consts()
+        up = q >= v
+        end = jnp.where(up, hi, lo)
+        den = jnp.where(end != v, end - v, 1.0)
+        lin = (q - v) / den
+        lden = jnp.where(lg & (end != v), jnp.log(jnp.where(lg, end, 2.0) / v), 1.0)
+        lgu = jnp.log(jnp.where(lg, jnp.maximum(q, 1e-300) / v, 2.0)) / lden
+        a = jnp.where(lg, lgu, lin)
+        return jnp.where(up, a, -a)
+
+    def to_q(self, u):
+        """Members from signed normalised box coordinates ``u`` (..., m) (the
+        inverse of :meth:`coords`)."""
+        v, lo, hi, lg = self._consts()
+        end = jnp.where(u >= 0, hi, lo)
+        a = jnp.abs(u)
+        lin = v + a * (end - v)
+        lgq = v * jnp.exp(a * (jnp.log(jnp.where(lg, end, 1.0)) - jnp.log(jnp.where(lg, v, 1.0))))
+        return jnp.where(lg, lgq, lin)
+
+    def norm(self, q):
         """Box factor of members ``q`` (..., m): the least ``k`` whose box holds them."""
-        v, lo, hi = self.nominal, self.lo, self.hi
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t_lin = np.where(q >= v, (q - v) / (hi - v), (q - v) / (lo - v))
-            t_log = np.where(q >= v, np.log(q / v) / np.log(hi / v), np.log(q / v) / np.log(lo / v))
-        t = np.where(self.log, t_log, t_lin)
-        t = np.where(q == v, 0.0, t)
-        return np.max(t, axis=-1)
+        return jnp.max(jnp.abs(self.coords(q)), axis=-1)
+
+    def _consts(self):
+        return (jnp.asarray(x) for x in (self.nominal, self.lo, self.hi, self.log))
 
 
 def _num(x) -> bool:
@@ -179,7 +203,7 @@ def parse_uncertainty(table, loop, axes, values, err) -> Uncertainty:
             err(fk, f"the design value {key} = {v:g} ([params], preset or default) is outside the range "
                 f"[{r_lo:g}, {r_hi:g}]; set params.{key} inside it")  # fmt: skip
         if kind != "loguniform" and r_lo < v:  # linear lower end v + k (r_lo - v) must stay in the bound
-            edge = v / (v - r_lo) if fld.bound == "positive" else v / (v - r_lo)
+            edge = v / (v - r_lo)  # where that end reaches 0
             k_cap = min(k_cap, edge * (1 - 1e-9) if fld.bound == "positive" else edge)
         fields.append(key)
         kinds.append(kind)
