@@ -41,9 +41,11 @@ __all__ = [
 #: (:func:`hurwitz_det`'s ``scale``): ~4500 eps, which covers the
 #: determinant's own rounding (a few eps of the scale) and coefficients that
 #: cancelled by up to ~1000x before it. The callers map the nodes' bounds to
-#: each Bernstein coefficient through ``|M^-1|`` (a tolerance relative to the
-#: whole box's largest scale instead cost the example sweep's certificate up
-#: to 0.4 % of its margin, and the two_inertia loop's 4-30 %: measured).
+#: each Bernstein coefficient through ``|M^-1|``. Coarser tolerances, measured:
+#: relative to the whole box's largest scale, the example sweep's certificate
+#: fell up to 0.4 % short of its upper bound; relative to each sub-box's
+#: largest scale, the two_inertia loop's (K_env, J_l, K_s +-30 %) stopped at
+#: 3.21-3.22 of the 3.33 cap that brute force finds stable throughout.
 CERT_RTOL = 1e-12
 
 
@@ -134,9 +136,10 @@ def hurwitz_det(c):
     array's propagated rounding scales ``s_k``
     (:func:`rtobjax.numerics.polynomial.routh`): near the stability
     boundary, where only ``Delta_{n-1}`` vanishes, that is the determinant's
-    own error level, where Hadamard's bound can exceed it by ten orders
-    (measured on the two_inertia loop, n = 6: the certificate stopped 15-30 %
-    short of the brute-force margin). Elsewhere, Gaussian elimination with
+    own error level, where Hadamard's bound can lie far above ``|Delta|``
+    (measured on the two_inertia loop, n = 6, K_env, J_l, K_s +-30 %: with
+    Hadamard's bound the certificate stopped at 2.30-2.88 of the 3.33 cap that
+    brute force finds stable throughout). Elsewhere, Gaussian elimination with
     partial pivoting (unrolled, pure jnp) and Hadamard's bound."""
     c = jnp.asarray(c)
     n = c.shape[0] - 1
