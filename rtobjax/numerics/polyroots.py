@@ -93,10 +93,12 @@ candidates are sorted, and one Routh-Hurwitz test
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
 import jax
+import jax.extend.core
 import jax.numpy as jnp
 from jax import lax
 
@@ -414,20 +416,38 @@ def _as_float(c):
     return c if jnp.issubdtype(c.dtype, jnp.floating) else c.astype(jnp.result_type(float))
 
 
-def _point(c):
+def _solve_point(c):
     n = c.shape[-1] - 1
     return _solve(c, ITERATIONS.get(n, 16))
 
 
+@functools.cache
+def _solver_jaxpr(n: int, dtype):
+    """The solver of degree ``n`` traced once per process (and dtype) to a
+    jaxpr. Tracing ``_solve`` costs seconds at high degree (thousands of jnp
+    operations, each a Python-level dispatch), and a kernel would otherwise
+    trace it three times per call site (the custom_vmap primal, and the
+    batch rule's loop body and output shapes); evaluating the jaxpr binds the
+    same primitives, so the compiled program is the same."""
+    return jax.make_jaxpr(_solve_point)(jax.ShapeDtypeStruct((n + 1,), dtype))
+
+
+def _point(c):
+    cj = _solver_jaxpr(c.shape[-1] - 1, jnp.dtype(c.dtype))
+    re, im = jax.extend.core.jaxpr_as_fun(cj)(c)
+    return re, im
+
+
 def _blocked(fn, x, block):
-    """``fn`` (batched over axis 0) over ``x`` in ``block``-point pieces: a ``fori_loop``
-    whose last piece is shifted back to end at N (overlapping the one before; the
-    overlap is computed twice, to the same values), so nothing is padded."""
+    """``fn`` (the batched solver: ``(re, im)``, each (N, d)) over ``x`` ((N, d+1))
+    in ``block``-point pieces: a ``fori_loop`` whose last piece is shifted back to
+    end at N (overlapping the one before; the overlap is computed twice, to the
+    same values), so nothing is padded."""
     n = x.shape[0]
     if n <= block:
         return fn(x)
-    shape = jax.eval_shape(fn, jax.ShapeDtypeStruct((block,) + x.shape[1:], x.dtype))
-    out = jax.tree.map(lambda s: jnp.zeros((n,) + s.shape[1:], s.dtype), shape)
+    d = x.shape[-1] - 1  # the solver's outputs: (re, im), each (n, d) of x's dtype
+    out = (jnp.zeros((n, d), x.dtype), jnp.zeros((n, d), x.dtype))
 
     def body(i, out):
         start = jnp.minimum(i * block, n - block)
