@@ -38,12 +38,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 from jax import lax
 
 from .bits import pow2
-from .polyroots import jw_crossing_poly, jw_crossings, roots
+from .polyroots import jw_crossing_poly, jw_crossings, roots_of_rows
 from .xpoly import conv, deriv, even_odd, mag2, mag2_at, polyval_d, sub, trim
 
 __all__ = ["Response", "Margins", "REAL_TOL", "RESIDUAL_RTOL", "scale_of", "rescale", "response", "margins", "measures"]
@@ -218,7 +217,7 @@ def _solve_all(polys):
             jnp.stack([jnp.asarray(v) for v in ([0.0 * polys[i][0]] * (m - len(polys[i])) + list(polys[i]))][::-1])
             for i in group
         ]
-        re, im = jax.vmap(roots)(lax.stop_gradient(jnp.stack(rows)))
+        re, im = roots_of_rows(lax.stop_gradient(jnp.stack(rows)))
         for j, i in enumerate(group):
             out[i] = (re[j], im[j])
     return out

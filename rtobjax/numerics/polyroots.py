@@ -93,12 +93,10 @@ candidates are sorted, and one Routh-Hurwitz test
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import NamedTuple
 
 import jax
-import jax.extend.core
 import jax.numpy as jnp
 from jax import lax
 
@@ -117,6 +115,7 @@ __all__ = [
     "jw_crossings",
     "max_stable_gain",
     "roots",
+    "roots_of_rows",
     "spectral_abscissa",
 ]
 
@@ -248,8 +247,10 @@ def _aberth(pr, pi, dr, di, sr, si):
 
 
 def _solve(c, iters):
-    """All roots of one polynomial (``c``: (n+1,) descending): (re, im), sorted."""
-    n = c.shape[-1] - 1
+    """All roots of the polynomials ``c`` ((n+1, ...) descending, a batch in the
+    trailing axes: every operation is elementwise over them): (re, im), each
+    (n, ...), sorted."""
+    n = c.shape[0] - 1
     dt = c.dtype
     itype, bias, _ = _layout(dt)
     eps = float(jnp.finfo(dt).eps)
@@ -416,43 +417,37 @@ def _as_float(c):
     return c if jnp.issubdtype(c.dtype, jnp.floating) else c.astype(jnp.result_type(float))
 
 
-def _solve_point(c):
+def _point(c):
     n = c.shape[-1] - 1
     return _solve(c, ITERATIONS.get(n, 16))
 
 
-@functools.cache
-def _solver_jaxpr(n: int, dtype):
-    """The solver of degree ``n`` traced once per process (and dtype) to a
-    jaxpr. Tracing ``_solve`` costs seconds at high degree (thousands of jnp
-    operations, each a Python-level dispatch), and a kernel would otherwise
-    trace it three times per call site (the custom_vmap primal, and the
-    batch rule's loop body and output shapes); evaluating the jaxpr binds the
-    same primitives, so the compiled program is the same."""
-    return jax.make_jaxpr(_solve_point)(jax.ShapeDtypeStruct((n + 1,), dtype))
+def _columns(c):
+    """The solver on a batch ``c`` ((N, n+1)) written for it, not vmapped: the
+    coefficients as (n+1, N) rows, so that :func:`_solve`'s elementwise code
+    runs on (N,) vectors. Tracing it once costs what tracing one point does
+    (seconds at high degree: thousands of jnp operations, each a Python-level
+    dispatch); a ``vmap`` would trace one point and then batch every operation
+    again, for each call site. Returns ``(re, im)``, each (N, n)."""
+    n = c.shape[-1] - 1
+    re, im = _solve(c.T, ITERATIONS.get(n, 16))
+    return re.T, im.T
 
 
-def _point(c):
-    cj = _solver_jaxpr(c.shape[-1] - 1, jnp.dtype(c.dtype))
-    re, im = jax.extend.core.jaxpr_as_fun(cj)(c)
-    return re, im
-
-
-def _blocked(fn, x, block):
-    """``fn`` (the batched solver: ``(re, im)``, each (N, d)) over ``x`` ((N, d+1))
-    in ``block``-point pieces: a ``fori_loop`` whose last piece is shifted back to
-    end at N (overlapping the one before; the overlap is computed twice, to the
-    same values), so nothing is padded."""
-    n = x.shape[0]
+def _blocked(x, block):
+    """:func:`_columns` over ``x`` ((N, n+1)) in ``block``-point pieces: a
+    ``fori_loop`` whose last piece is shifted back to end at N (overlapping the
+    one before; the overlap is computed twice, to the same values), so nothing
+    is padded."""
+    n, d = x.shape[0], x.shape[-1] - 1
     if n <= block:
-        return fn(x)
-    d = x.shape[-1] - 1  # the solver's outputs: (re, im), each (n, d) of x's dtype
+        return _columns(x)
     out = (jnp.zeros((n, d), x.dtype), jnp.zeros((n, d), x.dtype))
 
     def body(i, out):
         start = jnp.minimum(i * block, n - block)
-        r = fn(lax.dynamic_slice_in_dim(x, start, block))
-        return jax.tree.map(lambda o, v: lax.dynamic_update_slice_in_dim(o, v, start, 0), out, r)
+        r = _columns(lax.dynamic_slice_in_dim(x, start, block))
+        return tuple(lax.dynamic_update_slice_in_dim(o, v, start, 0) for o, v in zip(out, r))
 
     return lax.fori_loop(0, -(-n // block), body, out)
 
@@ -464,7 +459,7 @@ _point_cv = jax.custom_batching.custom_vmap(_point)
 def _point_vmap(axis_size, in_batched, c):
     if not in_batched[0]:
         return _point(c), (False, False)
-    return _blocked(jax.vmap(_point), c, _BLOCK), (True, True)
+    return _blocked(c, _BLOCK), (True, True)
 
 
 @jax.custom_jvp
@@ -507,6 +502,36 @@ def _roots_jvp(primals, tangents):
     dre = -(qr * gr + qi * gi) * inv
     dim = -(qi * gr - qr * gi) * inv
     return (re, im), (dre, jnp.where(im == 0, 0, dim))
+
+
+def _rows(c):
+    return _blocked(c, _BLOCK)
+
+
+_rows_cv = jax.custom_batching.custom_vmap(_rows)
+
+
+@_rows_cv.def_vmap
+def _rows_vmap(axis_size, in_batched, c):
+    if not in_batched[0]:
+        return _rows(c), (False, False)
+    re, im = _blocked(c.reshape((-1, c.shape[-1])), _BLOCK)  # every point's rows, one batch
+    return (re.reshape(c.shape[:-1] + (-1,)), im.reshape(c.shape[:-1] + (-1,))), (True, True)
+
+
+@jax.custom_jvp
+def roots_of_rows(c):
+    """:func:`roots` of each row of ``c`` ((m, n+1)): ``(re, im)``, each (m, n).
+    The same values as ``vmap(roots)(c)``, for a caller that is itself
+    vmapped over points: the points' rows are then solved as one batch by
+    code written for it (:func:`_columns`), with no batching pass over a
+    per-row trace of the solver (seconds of tracing saved per call site)."""
+    return _rows_cv(_as_float(c))
+
+
+@roots_of_rows.defjvp
+def _roots_of_rows_jvp(primals, tangents):
+    return jax.jvp(jax.vmap(roots), primals, tangents)
 
 
 def spectral_abscissa(c):
