@@ -150,24 +150,73 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
     each axis' values by broadcasting a (dynamic) slice of the coordinates; no
     integer division or gather per point (``unravel_index`` over int64 costs
     more than the Routh-Hurwitz test itself on a CPU).
+
+    The coordinates and the fixed values are arguments of the compiled
+    program, so sweeps of one structure (loop, groups and options, axis names
+    and lengths, fixed fields, dtypes, layout, devices) share one traced and
+    compiled kernel within a process (:func:`_structure`): the paper job's four
+    figures trace and compile it once, not four times.
     """
     devices = list(devices if devices is not None else jax.local_devices())
-    names = list(spec.axes)
-    k = layout.split_axis
-    tile = layout.tile
-    runs = layout.tiles_per_run
-    block = (tile,) + spec.shape[k + 1 :]
-    n_block = math.prod(block)
-    size = layout.kernel_size
+    k, runs = layout.split_axis, layout.tiles_per_run
     coords = []
     for i, v in enumerate(spec.axes.values()):
         v = np.asarray(v, dtype=np.float64)
         if i == k:  # pad the split axis so the last tile's slice stays in bounds
-            v = np.concatenate([v, np.full(runs * tile - len(v), v[-1])])
+            v = np.concatenate([v, np.full(runs * layout.tile - len(v), v[-1])])
         coords.append(jnp.asarray(v))
+    coords = tuple(coords)
     fixed = {n: v for n, v in spec.fixed.items() if n in spec.loop.field_names or n in EXTRA_PARAMS}
-    fixed_names = list(fixed)
-    fixed_vals = jnp.asarray([fixed[n] for n in fixed_names], dtype=jnp.float64)
+    fixed_vals = jnp.asarray(list(fixed.values()), dtype=jnp.float64)
+    key = _structure(spec, layout, devices, tuple(fixed))
+    jitted = _jitted(spec, layout, devices, tuple(fixed)) if key is None else _cached(key, spec, layout, devices)
+    tile = layout.tile
+
+    def call(c: int):
+        lead, t = _lead_index(layout, c)
+        return jitted(jnp.asarray(lead, dtype=jnp.int32), jnp.int32(t * tile), fixed_vals, coords)
+
+    return call
+
+
+def _structure(spec: SweepSpec, layout: Layout, devices, fixed_names: tuple) -> tuple | None:
+    """What the compiled kernel depends on besides its arguments (the
+    coordinates and fixed values), as a hashable key; None for a sweep with
+    uncertainty samples (its draw is a constant of the program: not shared)."""
+    import json
+
+    if spec.uncertainty is not None:
+        return None
+    dtypes = tuple((m, np.dtype(d).str) for m, d in spec.outputs().items())
+    options = json.dumps(spec.options, sort_keys=True, default=repr)
+    shape = tuple(len(v) for v in spec.axes.values())
+    return (
+        spec.loop, tuple(spec.groups), options, tuple(spec.axes), shape, fixed_names, dtypes,
+        np.dtype(spec.compute_dtype).str, layout, tuple(devices),
+    )  # fmt: skip
+
+
+#: compiled kernels kept per process, by :func:`_structure`
+_KERNELS: dict = {}
+_KERNELS_KEPT = 8
+
+
+def _cached(key, spec, layout, devices):
+    if key not in _KERNELS:
+        while len(_KERNELS) >= _KERNELS_KEPT:
+            _KERNELS.pop(next(iter(_KERNELS)))
+        _KERNELS[key] = _jitted(spec, layout, devices, key[5])
+    return _KERNELS[key]
+
+
+def _jitted(spec: SweepSpec, layout: Layout, devices, fixed_names: tuple):
+    """The jitted ``kernel(lead, k0, fixed_vals, coords)`` of :func:`make_kernel`."""
+    names = list(spec.axes)
+    k = layout.split_axis
+    tile = layout.tile
+    block = (tile,) + spec.shape[k + 1 :]
+    n_block = math.prod(block)
+    size = layout.kernel_size
     dtypes = spec.outputs()
     batch = _batch_fn(spec)
     sub = math.gcd(size, TIME_BLOCK) if scan_bound(spec) and len(devices) == 1 else None
@@ -185,8 +234,7 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
     # runs the whole tile at once); cheap elementwise groups run flat
     in_blocks = cpu and size > BLOCK and any(get_group(g).blocked for g in spec.groups)
 
-    def axis_values(i, lead, k0):
-        c = coords[i]
+    def axis_values(c, i, lead, k0):
         if i < k:
             v = jnp.broadcast_to(c[lead[i]], block)
         else:
@@ -200,10 +248,11 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
             v = jnp.concatenate([v, jnp.broadcast_to(v[-1], (size - n_block,))])
         return v
 
-    # fixed values are an argument, not constants baked into the program, so
-    # XLA cannot fold them into expressions differently from rtobjax.analyze
-    def kernel(lead, k0, fixed_vals):
-        values = {name: axis_values(i, lead, k0) for i, name in enumerate(names)}
+    # fixed values and coordinates are arguments, not constants baked into
+    # the program, so XLA cannot fold them into expressions differently from
+    # rtobjax.analyze, and sweeps of one structure share the program
+    def kernel(lead, k0, fixed_vals, coords):
+        values = {name: axis_values(coords[i], i, lead, k0) for i, name in enumerate(names)}
         for i, n in enumerate(fixed_names):
             values[n] = jnp.broadcast_to(fixed_vals[i], (size,))
         if sharding is not None:
@@ -221,13 +270,7 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
             out = batch(values)
         return {m: out[m].astype(dtypes[m]) for m in dtypes}
 
-    jitted = jax.jit(kernel, compiler_options=CPU_OPTIONS if cpu else None)
-
-    def call(c: int):
-        lead, t = _lead_index(layout, c)
-        return jitted(jnp.asarray(lead, dtype=jnp.int32), jnp.int32(t * tile), fixed_vals)
-
-    return call
+    return jax.jit(kernel, compiler_options=CPU_OPTIONS if cpu else None)
 
 
 def _lead_index(layout: Layout, c: int):
