@@ -52,8 +52,9 @@ def _compiled(problem: Problem, forward: bool = True):
         return problem.merit(z, mu, barrier, log_obj, scale)
 
     def merit_metrics(z, mu, barrier, log_obj, scale):
-        val, aux = merit(z, mu, barrier, log_obj, scale)
-        return val, aux, problem.point_cases(z)
+        m = problem.point_cases(z)  # traced once for both (the frequency report traces for seconds)
+        val, aux = problem.merit_of(m, mu, barrier, log_obj, scale)
+        return val, aux, m
 
     if forward:
 

@@ -167,7 +167,11 @@ class Problem:
         """``u`` (d,): unit coordinates. Returns ``(merit, (violation,
         feasible, worst phi, tightest slack))``; merit is the barrier merit
         where ``barrier`` else minus the violation."""
-        m = self.point_cases(u)
+        return self.merit_of(self.point_cases(u), mu, barrier, log_obj, scale)
+
+    def merit_of(self, m, mu, barrier, log_obj, scale):
+        """:meth:`merit` from the metrics ``m`` (``{metric: (C,)}``, as
+        :meth:`point_cases`), for a caller that also keeps them."""
         phi, phi_ok = self.phi(m, log_obj, scale)
         feas = self.exact_feasible(m) & phi_ok
         all_feas = jnp.all(feas)
