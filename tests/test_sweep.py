@@ -100,6 +100,36 @@ def test_engine_equals_analyze_on_the_grid():
             np.testing.assert_allclose(v, r, rtol=1e-11, atol=0, equal_nan=True, err_msg=k)
 
 
+def test_sweeps_of_one_structure_share_a_kernel_not_their_values():
+    """A second sweep that differs only in coordinate and fixed values reuses the
+    first one's compiled kernel (engine._KERNELS) and still computes its own
+    points: compared with rtobjax.analyze on its own grid."""
+    from rtobjax.sweeping import engine
+
+    other = SMALL.format(chunk=50).replace('"hard"', '"soft"').replace("[10, 10000, 13]", "[20, 5000, 13]")
+    first, second = small(), parse_sweep(other, source="other.toml")
+    rtobjax.evaluate(first)
+    kept = dict(engine._KERNELS)
+    out = rtobjax.evaluate(second)
+    assert engine._KERNELS == kept  # no new kernel for the second structure-equal sweep
+    a = second.axes
+    ref = rtobjax.analyze(
+        rtobjax.Params.preset(
+            "soft",
+            J=a["J"][:, None, None, None],
+            K_p=a["K_p"][None, :, None, None],
+            g_d=a["g_d"][None, None, :, None],
+            g_r=a["g_r"][None, None, None, :],
+        )
+    )
+    for k, v in out.items():
+        r = np.asarray(ref[k])
+        if v.dtype == bool:
+            np.testing.assert_array_equal(v, r, err_msg=k)
+        else:  # FMA contraction may differ between the two programs (as above)
+            np.testing.assert_allclose(v, r, rtol=1e-11, atol=0, equal_nan=True, err_msg=k)
+
+
 @pytest.mark.parametrize("chunk,group", [(1, "routh"), (7, "routh"), (143, "routh"), (10**6, "stability")])
 def test_result_independent_of_chunk_size(chunk, group):
     def spec(c):
