@@ -78,13 +78,12 @@ def test_engine_verdict_matches_numpy_eigenvalues_at_every_point():
     np.testing.assert_allclose(out["spectral_abscissa"].ravel(), ev.real.max(axis=1), rtol=1e-7, atol=1e-9)
 
 
-def test_engine_equals_analyze_on_the_grid():
-    s = small()
-    out = rtobjax.evaluate(s)
-    a = s.axes
+def _assert_equals_analyze(out, spec, preset):
+    """The engine's ``out`` of ``spec`` against ``rtobjax.analyze`` on its grid."""
+    a = spec.axes
     ref = rtobjax.analyze(
         rtobjax.Params.preset(
-            "hard",
+            preset,
             J=a["J"][:, None, None, None],
             K_p=a["K_p"][None, :, None, None],
             g_d=a["g_d"][None, None, :, None],
@@ -100,6 +99,11 @@ def test_engine_equals_analyze_on_the_grid():
             np.testing.assert_allclose(v, r, rtol=1e-11, atol=0, equal_nan=True, err_msg=k)
 
 
+def test_engine_equals_analyze_on_the_grid():
+    s = small()
+    _assert_equals_analyze(rtobjax.evaluate(s), s, "hard")
+
+
 def test_sweeps_of_one_structure_share_a_kernel_not_their_values():
     """A second sweep that differs only in coordinate and fixed values reuses the
     first one's compiled kernel (engine._KERNELS) and still computes its own
@@ -112,22 +116,7 @@ def test_sweeps_of_one_structure_share_a_kernel_not_their_values():
     kept = dict(engine._KERNELS)
     out = rtobjax.evaluate(second)
     assert engine._KERNELS == kept  # no new kernel for the second structure-equal sweep
-    a = second.axes
-    ref = rtobjax.analyze(
-        rtobjax.Params.preset(
-            "soft",
-            J=a["J"][:, None, None, None],
-            K_p=a["K_p"][None, :, None, None],
-            g_d=a["g_d"][None, None, :, None],
-            g_r=a["g_r"][None, None, None, :],
-        )
-    )
-    for k, v in out.items():
-        r = np.asarray(ref[k])
-        if v.dtype == bool:
-            np.testing.assert_array_equal(v, r, err_msg=k)
-        else:  # FMA contraction may differ between the two programs (as above)
-            np.testing.assert_allclose(v, r, rtol=1e-11, atol=0, equal_nan=True, err_msg=k)
+    _assert_equals_analyze(out, second, "soft")
 
 
 @pytest.mark.parametrize("chunk,group", [(1, "routh"), (7, "routh"), (143, "routh"), (10**6, "stability")])
