@@ -78,8 +78,9 @@ batch in ``_BLOCK``-point pieces so that the loop's working set stays in the
 caches, on (n+1, N) coefficient rows with the solver's own elementwise code
 (not a batching pass over a one-point trace: tracing is what a warm compile
 cache leaves of a kernel's start-up); :func:`roots_of_rows` does the same for
-a caller that is vmapped over points and solves several polynomials each. XLA runs a while loop's body on one thread, so the solver uses one
-core whatever the machine.
+a caller that is vmapped over points and solves several polynomials each.
+XLA runs a while loop's body on one thread, so the solver uses one core
+whatever the machine.
 
 :func:`max_stable_gain` -- the Hurwitz verdict of ``c(K) = p + K q`` can only
 change at ``K > 0`` where the leading or the constant coefficient vanishes or
