@@ -112,6 +112,26 @@ def test_generic_path_equals_closed_form_on_rigid():
     assert np.quantile(rel, 0.999) < RTOL_ROOT and np.max(rel) < 1e-6, (np.sum(rel > RTOL_ROOT), rel.max())
 
 
+def test_rigid_closed_form_numerators_are_the_state_space_transfers():
+    # N_i(jw) / c(jw) of the "numerators" fast path against C_i (jw I - A)^-1 b
+    # + d of the interconnected state space (numpy's solve) at frequencies
+    # spanning the poles; 1e-8 relative: the solve's error grows with the
+    # state matrix's condition number (entries up to ~1e7 here)
+    p = _rigid_points(500, seed=4)
+    fast = RIGID.fast_path("numerators")
+    N = np.asarray(jax.vmap(fast)(p))
+    c = np.asarray(jax.vmap(RIGID.char_poly)(p))
+    A, b, C, d = (np.asarray(v) for v in jax.vmap(lambda q: r.loops.state_space(RIGID, q))(p))
+    scale = np.abs(np.linalg.eigvals(A)).max(axis=1)
+    for f in (1e-2, 0.3, 1.0, 3.0, 1e2):
+        s = 1j * f * scale
+        x = np.linalg.solve(s[:, None, None] * np.eye(4) - A, b[..., None].astype(complex))[..., 0]
+        ref = np.einsum("noj,nj->no", C, x) + d
+        val = np.stack([np.polyval(N[:, i].T, s) for i in (0, 1)], axis=1) / np.polyval(c.T, s)[:, None]
+        err = np.abs(val - ref) / np.abs(ref)
+        assert np.max(err) < 1e-8, (f, np.max(err))
+
+
 def test_generic_path_against_numpy_eigenvalues_of_the_state_matrix():
     p = _rigid_points(N, seed=1)
     gen = r.analyze(p, generic_path=True)

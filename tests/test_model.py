@@ -18,7 +18,7 @@ import sympy as sp
 from helpers import RTOL_COEF, log_uniform
 
 from rtobjax import Params, analyze, char_poly, numerator, state_space
-from rtobjax.loops.rigid.model import char_poly_kp
+from rtobjax.loops.rigid.model import char_poly_kp, env_numerator
 
 S = sp.symbols("s")
 SYM = sp.symbols("J J_n K_t K_tn B B_n K_env g_d g_r K_p", positive=True)
@@ -55,9 +55,10 @@ def _sym_charpoly():
 
 
 @functools.lru_cache
-def _sym_transfer():
-    """(num, den) of tau_ext_hat/tau_cmd from the Laplace-domain loop, with
-    den's s^4 coefficient normalised to J."""
+def _sym_transfer(output="tau_ext_hat"):
+    """(num, den) of ``output``/tau_cmd (``tau_ext_hat`` or ``tau_env = (K_env
+    + B s) theta``) from the Laplace-domain loop, with den's s^4 coefficient
+    normalised to J."""
     th, i, td, te, tc = sp.symbols("Theta I T_d T_e T_c")
     w = S * th
     eqs = [
@@ -67,7 +68,8 @@ def _sym_transfer():
         sp.Eq(te, g_r / (S + g_r) * (K_tn * i + J_n * g_r * w - B_n * w) - J_n * g_r * w),
     ]
     sol = sp.solve(eqs, [th, i, td, te], dict=True)[0]
-    num, den = sp.fraction(sp.cancel(sp.together(sol[te] / tc)))
+    y = sol[te] if output == "tau_ext_hat" else (K_env + B * S) * sol[th]
+    num, den = sp.fraction(sp.cancel(sp.together(y / tc)))
     dp, npol = sp.Poly(den, S), sp.Poly(num, S)
     lead = dp.all_coeffs()[0]
     dc = [sp.simplify(c * J / lead) for c in dp.all_coeffs()]
@@ -150,6 +152,15 @@ def test_numerator_matches_sympy_transfer():
     ref = _eval_all(num, p)
     got = np.array(numerator(p))
     np.testing.assert_allclose(got, ref, rtol=RTOL_COEF, atol=0)
+
+
+def test_env_numerator_matches_sympy_transfer():
+    num, den = _sym_transfer("tau_env")
+    for d, c in zip(den, _sym_charpoly()):  # over the same denominator
+        assert sp.simplify(d - c) == 0
+    num = [0] * (4 - len(num)) + list(num)
+    p = _points(seed=3)
+    np.testing.assert_allclose(np.array(env_numerator(p)), _eval_all(num, p), rtol=RTOL_COEF, atol=0)
 
 
 # ---- the paper's case: J_n = J, K_tn = K_t, B_n = 0 -------------------------------

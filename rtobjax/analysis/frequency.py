@@ -8,7 +8,8 @@ Transfer functions, from the loop's closed state space ``(A, b, C, d)``
 
 - ``T = tau_env / tau_cmd`` (the force the environment receives) and ``T_hat
   = tau_ext_hat / tau_cmd`` (what the RTOB reports): ``N / (c / c_0)`` with
-  ``N`` from :func:`~rtobjax.numerics.polynomial.ss_numerator`; their force
+  ``N`` from :func:`~rtobjax.analysis.generic.output_numerators` (the loop's
+  closed form, or the state space's); their force
   bandwidth is the -3 dB frequency of Katsura, Matsumoto and Ohnishi (IEEE
   TIE 2006), the least ``w`` with ``|T(jw)|`` 3 dB below ``|T(0)|``;
 - the loop broken at the gain ``K`` (``K_p``): with ``c(K) = P + K Q``
@@ -30,10 +31,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from rtobjax.analysis.generic import char_poly, gain_polys_raw, structural_zeros
-from rtobjax.loops.base import Loop, state_space
+from rtobjax.analysis.generic import char_poly, gain_polys_raw, output_numerators, structural_zeros
+from rtobjax.loops.base import Loop
 from rtobjax.numerics.frequency import measures
-from rtobjax.numerics.polynomial import routh, ss_numerator
+from rtobjax.numerics.polynomial import routh
 
 __all__ = ["frequency_point", "KEYS"]
 
@@ -74,9 +75,8 @@ def frequency_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.nd
     stable = routh(c).stable & valid
     # a structural zero of P (its constant term: an integrator at K = 0) stays 0
     P = structural_zeros(P0, Q, k)
-    A, b, C, d = state_space(loop, q)
     den = c / c[0]
-    (hat, env), m = measures([ss_numerator(A, b, C[i], d[i]) for i in (0, 1)], den, P, Q, k)
+    (hat, env), m = measures(output_numerators(loop, q, c, (0, 1), closed_form), den, P, Q, k)
     vals = {
         "force_bandwidth": env.bandwidth,
         "force_peak": _db(env.peak),

@@ -144,6 +144,21 @@ def check_affine(loop: Loop, samples: int = 4, rtol: float = 1e-8) -> None:
             )
 
 
+def output_numerators(loop: Loop, p, c, rows=(0, 1), closed_form: bool = True) -> list:
+    """Numerators ``N_i`` ((n+1,) descending) of ``outputs[i] / tau_cmd =
+    N_i / (c / c[0])`` for each ``i`` in ``rows``, at one point; ``c`` the
+    loop's characteristic polynomial (:func:`char_poly`). The loop's closed
+    form (its ``"numerators"`` fast path, over ``c``) where it has one and
+    ``closed_form``, else :func:`~rtobjax.numerics.polynomial.ss_numerator`
+    of the closed state space (one Hessenberg reduction per output)."""
+    fast = loop.fast_path("numerators") if closed_form and loop.char_poly is not None else None
+    if fast is not None:
+        N = fast(p)
+        return [N[i] / c[0] for i in rows]
+    A, b, C, d = state_space(loop, p)
+    return [ss_numerator(A, b, C[i], d[i]) for i in rows]
+
+
 def _zeros_lhp(num, c):
     """Routh test of the numerator with leading near-zero coefficients dropped
     (see the module docstring)."""
@@ -188,8 +203,7 @@ def analyze_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.ndar
     zeta = jnp.min(jnp.where(mag > 0, -re / jnp.where(mag > 0, mag, 1.0), -jnp.sign(re)))
     P = structural_zeros(P0, Q, getattr(q, loop.gain))
     limits = max_stable_gain(P, Q)
-    A, b, C, d = state_space(loop, q)
-    num = ss_numerator(A, b, C[0], d[0])
+    (num,) = output_numerators(loop, q, c, (0,), closed_form)
     # the zeros' scale |c_n / c_0|^(1/n) is the same for any positive multiple of c
     mp = _zeros_lhp(num, c)
     nan = jnp.nan

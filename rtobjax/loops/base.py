@@ -123,7 +123,10 @@ class Loop:
     ``char_poly``: optional closed-form characteristic polynomial ``p ->
     (n+1,)`` descending (any positive multiple of ``det(sI - A)``);
     ``fast``: optional loop-specific kernels (``{"analyze_point": fn, ...}``)
-    that replace the generic ones and must agree with them (tested).
+    that replace the generic ones and must agree with them (tested); with a
+    ``char_poly``, ``"numerators": p -> (len(outputs), n+1)`` gives the
+    outputs' transfer numerators over ``char_poly(p)`` in closed form
+    (instead of a Hessenberg reduction of the state space per output).
     """
 
     name: str

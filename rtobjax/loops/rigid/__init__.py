@@ -24,7 +24,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from rtobjax.loops.base import Field, Loop, preset_mapping
-from rtobjax.loops.rigid.model import char_poly
+from rtobjax.loops.rigid.model import char_poly, env_numerator, numerator
 from rtobjax.loops.rigid.params import FIELD_SPECS, PRESETS, Params
 
 __all__ = ["RIGID", "dob_rtob_controller"]
@@ -72,6 +72,13 @@ def _char_poly(p):
     return jnp.stack(list(char_poly(p)))
 
 
+def _numerators(p):
+    """Rows ``(tau_ext_hat, tau_env)`` of the outputs' transfer numerators over
+    :func:`_char_poly` (closed form; ``model.numerator``, ``model.env_numerator``)."""
+    z = jnp.zeros_like(p.K_p * p.J_n * p.g_r)
+    return jnp.stack([jnp.stack([z, *numerator(p)]), jnp.stack([z, *env_numerator(p)])])
+
+
 def _analyze_point(p):
     from rtobjax.loops.rigid.stability import analyze_point
 
@@ -99,6 +106,6 @@ RIGID = Loop(
     equations=__doc__.split("\n\n", 1)[1].split("Its fast paths")[0],
     references="Sariyildiz & Ohnishi, stability of RTOB-based force control (the paper in shared/paper)",
     char_poly=_char_poly,
-    fast=(("analyze_point", _analyze_point), ("routh_point", _routh_point)),
+    fast=(("analyze_point", _analyze_point), ("routh_point", _routh_point), ("numerators", _numerators)),
     params_type=Params,
 )

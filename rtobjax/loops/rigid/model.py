@@ -46,7 +46,7 @@ import jax.numpy as jnp
 
 from rtobjax.loops.rigid.params import Params
 
-__all__ = ["CharPoly", "char_poly", "char_poly_kp", "char_poly_scaled", "numerator", "state_space"]
+__all__ = ["CharPoly", "char_poly", "char_poly_kp", "char_poly_scaled", "numerator", "env_numerator", "state_space"]
 
 
 class CharPoly(NamedTuple):
@@ -130,6 +130,21 @@ def numerator(p: Params) -> tuple[jnp.ndarray, ...]:
     are eq. (4)'s ``(a, b, c)``."""
     _, Q = char_poly_kp(p)
     return tuple(p.K_p * q for q in Q[1:])
+
+
+def env_numerator(p: Params) -> tuple[jnp.ndarray, ...]:
+    """Numerator ``(e3, e2, e1, e0)`` of ``tau_env / tau_cmd`` (same scaling as
+    :func:`char_poly`): ``kappa K_p J_n (B s + K_env)(s + g_d)(s + g_r)``.
+
+    ``theta / tau_cmd = kappa K_p J_n (s + g_d)(s + g_r) / char_poly`` (the
+    adjugate of the state matrix, ``tests/test_model.py`` re-derives it with
+    sympy) and ``tau_env = K_env theta + B omega``. Every coefficient is a sum
+    of positive products: no cancellation, whatever the realisation's
+    conditioning."""
+    kappa = p.K_t / p.K_tn
+    w = kappa * p.K_p * p.J_n
+    s1, s0 = p.g_d + p.g_r, p.g_d * p.g_r
+    return (w * p.B, w * (p.B * s1 + p.K_env), w * (p.B * s0 + p.K_env * s1), w * p.K_env * s0)
 
 
 def state_space(p: Params):
