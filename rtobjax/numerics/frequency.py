@@ -59,6 +59,12 @@ TRIM_RTOL = 1e-12
 #: false-position steps that refine a maximum inside it (see _max_ratio)
 BRACKET = 1e-2
 ILLINOIS_STEPS = 12
+#: stationary points refined by false position: the largest after the Newton
+#: steps. A maximum whose value Newton left low (a sharp resonance) can rank
+#: below another of nearly equal height: with 1 candidate, 1 point in 200,000
+#: of `rtobjax bench frequency`'s set lost 6.4e-6 of its sensitivity peak that
+#: way; with 2, the values equal refining all of them (BENCHMARKS.md)
+REFINE = 2
 #: a polished crossing is kept when |g(x)| <= RESIDUAL_RTOL * sum |g_i| x^i
 RESIDUAL_RTOL = 1e-8
 
@@ -131,7 +137,8 @@ def _max_ratio(num, den, lim, found, h):
     derivative from ``h``), a step kept only where it raises ``f``: near a
     sharp resonance the roots of ``h`` cluster and lose digits, and ``f``
     there is steep. All candidates are handled as one (m,) array (one
-    program for all of them, not m unrolled copies: the compile time)."""
+    program for all of them, not m unrolled copies: the compile time); the
+    largest is then refined by false position (below)."""
     dh = deriv(h)
     x, ok = found
 
@@ -149,10 +156,21 @@ def _max_ratio(num, den, lim, found, h):
         f1, g1 = f_at(x1)
         take = (slope != 0) & (x1 > 0) & jnp.isfinite(f1) & (f1 >= f)
         x, f, g = jnp.where(take, x1, x), jnp.where(take, f1, f), jnp.where(take, g1, g)
-    # a root of a high-degree h near a sharp resonance can be off by more
-    # than Newton on the expanded h' mends: where f' changes sign from + to -
-    # across x (1 +- BRACKET), Illinois false position on the accurately
+    # the REFINE largest candidates after the Newton steps (in their order);
+    # then, as a root of a high-degree h near a sharp resonance can be off by
+    # more than Newton on the expanded h' mends: where f' changes sign from +
+    # to - across x (1 +- BRACKET), Illinois false position on the accurately
     # formed f' (each value kept only where f rises)
+    fc = jnp.where(ok & jnp.isfinite(f), f, -jnp.inf)
+    if fc.shape[0] > REFINE:
+        pick, rest = [], fc
+        for _ in range(REFINE):
+            j = jnp.argmax(rest)
+            pick.append(j)
+            rest = jnp.where(jnp.arange(fc.shape[0]) == j, -jnp.inf, rest)
+        idx = jnp.sort(jnp.stack(pick))
+        x, fc = x[idx], fc[idx]
+    f, use = fc, fc > -jnp.inf
     lo, hi = x * (1 - BRACKET), x * (1 + BRACKET)
     glo, ghi = f_at(lo)[1], f_at(hi)[1]
     inside = (glo > 0) & (ghi < 0)
@@ -165,15 +183,14 @@ def _max_ratio(num, den, lim, found, h):
         right = gm < 0  # the maximum lies left of xm
         hi, ghi, glo = jnp.where(right, xm, hi), jnp.where(right, gm, ghi), jnp.where(right, 0.5 * glo, glo)
         lo, glo, ghi = jnp.where(right, lo, xm), jnp.where(right, glo, gm), jnp.where(right, ghi, 0.5 * ghi)
-        take = inside & jnp.isfinite(fm) & (fm > f)
+        take = use & inside & jnp.isfinite(fm) & (fm > f)
         return lo, hi, glo, ghi, jnp.where(take, xm, x), jnp.where(take, fm, f)
 
     x, f = lax.fori_loop(0, ILLINOIS_STEPS, step, (lo, hi, glo, ghi, x, f))[4:]
-    # the first largest candidate, taken where it beats f(0) (ties keep 0)
-    fc = jnp.where(ok & jnp.isfinite(f), f, -jnp.inf)
-    i = jnp.argmax(fc)
-    best = jnp.where(fc[i] > f0, fc[i], f0)
-    arg = jnp.where(fc[i] > f0, x[i], jnp.zeros_like(f0))
+    # the first largest refined candidate, taken where it beats f(0) (ties keep 0)
+    i = jnp.argmax(f)
+    best = jnp.where(f[i] > f0, f[i], f0)
+    arg = jnp.where(f[i] > f0, x[i], jnp.zeros_like(f0))
     better = jnp.isfinite(lim) & (lim > best)
     return jnp.where(better, lim, best), jnp.where(better, jnp.inf, arg)
 
