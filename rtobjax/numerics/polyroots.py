@@ -382,7 +382,7 @@ def _solve(c, iters):
         ok = (k < act) & (wr * wr + wi * wi < huge)
         zr[k], zi[k] = jnp.where(ok, zr[k] - wr, zr[k]), jnp.where(ok, zi[k] - wi, zi[k])
         bnd2.append((eps * eps) * e * e / (dr * dr + di * di))
-    if 2 * n > _SINKS:
+    if 3 * n > _SINKS:  # zr, zi, bnd2: 3 n outputs
         out = _fused(zr + zi + bnd2)
         zr, zi, bnd2 = out[:n], out[n : 2 * n], out[2 * n :]
     # E. conjugate pairs: each root averaged with the conjugate of the root nearest
