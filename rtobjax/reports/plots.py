@@ -517,6 +517,33 @@ def _colorbar(fig, mappable, sc: _Scale, ax, lab, pad=0.02):
     return cb
 
 
+def _surface(ax, X, Y, Z, facecolors, stride, **kw):
+    """``ax.plot_surface(X, Y, Z, facecolors=..., rstride=cstride=stride,
+    **kw)``, its quadrilaterals built with numpy where ``stride`` is 1 and
+    every value is finite: matplotlib builds each face and converts each
+    face's colour in a Python loop whenever ``facecolors`` is given (a
+    151 x 151 panel: 22,500 faces, ~0.7 s; a paper figure has 6 panels). The
+    same polygons in the same order, the same colours and shading, so the
+    same image (checked byte for byte on the paper's figures)."""
+    from mpl_toolkits.mplot3d import art3d
+
+    X, Y, Z = np.broadcast_arrays(*(np.asarray(a, np.float64) for a in (X, Y, Z)))
+    fc = np.asarray(facecolors, np.float64)
+    if stride != 1 or Z.ndim != 2 or min(Z.shape) < 2 or not all(np.isfinite(a).all() for a in (X, Y, Z)):
+        return ax.plot_surface(X, Y, Z, facecolors=facecolors, rstride=stride, cstride=stride, **kw)
+    had_data = ax.has_data()
+    # each face's corners in matplotlib's order (cbook._array_perimeter of the 2 x 2 block)
+    corners = [(slice(None, -1), slice(None, -1)), (slice(None, -1), slice(1, None))]
+    corners += [(slice(1, None), slice(1, None)), (slice(1, None), slice(None, -1))]
+    polys = np.stack([np.stack([a[c].reshape(-1) for c in corners], axis=-1) for a in (X, Y, Z)], axis=-1)
+    colset = fc[:-1, :-1].reshape(-1, fc.shape[-1])
+    shade = kw.pop("shade", True)
+    polyc = art3d.Poly3DCollection(polys, edgecolors=colset, facecolors=colset, shade=shade, **kw)
+    ax.add_collection(polyc, autolim="_datalim_only")
+    ax.auto_scale_xyz(X, Y, Z, had_data)
+    return polyc
+
+
 def _draw_surface(ax, s: Slice, sc: _Scale, boundary=True, stride=1):
     xl, yl = _is_log(s.xv), _is_log(s.yv)
     X, Y = np.meshgrid(np.log10(s.xv) if xl else s.xv, np.log10(s.yv) if yl else s.yv)
@@ -525,17 +552,7 @@ def _draw_surface(ax, s: Slice, sc: _Scale, boundary=True, stride=1):
     with np.errstate(invalid="ignore"):
         colors = sc.cmap(sc.norm(np.ma.masked_invalid(z)))
     zt = np.where(np.isfinite(zt), zt, np.nan)
-    ax.plot_surface(
-        X,
-        Y,
-        zt,
-        facecolors=colors,
-        rstride=stride,
-        cstride=stride,
-        linewidth=0,
-        antialiased=False,
-        shade=False,
-    )
+    _surface(ax, X, Y, zt, colors, stride, linewidth=0, antialiased=False, shade=False)
     lo, hi = float(np.nanmin(zt)), float(np.nanmax(zt))
     if hi == lo:
         hi = lo + 1.0
@@ -737,13 +754,13 @@ def paper_figure(
             cls = verdict_classes(s.z, s.stable)
         else:
             cls = (s.z > 0).astype(np.int8)
-        ax.plot_surface(
+        _surface(
+            ax,
             X,
             Y,
             tf(s.z),
-            facecolors=lut[cls],
-            rstride=stride,
-            cstride=stride,
+            lut[cls],
+            stride,
             linewidth=0,
             antialiased=False,
             shade=True,
