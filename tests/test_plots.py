@@ -249,3 +249,37 @@ def test_plus_inf_is_hatched_not_grey_like_nan(atlas):
     assert "+inf (no limit)" in labels
     hatches = [h for a in fig.axes for c in a.collections for h in (getattr(c, "hatches", None) or [c.get_hatch()])]
     assert "//" in hatches
+
+
+@pytest.mark.parametrize("shade", [False, True])
+def test_fast_surface_renders_as_plot_surface(shade):
+    # the numpy-built surface against matplotlib's own plot_surface with the
+    # same per-face colours: byte-identical PNGs, and the non-finite case
+    # (matplotlib drops those vertices) goes through plot_surface itself
+    import io
+
+    import matplotlib.colors as mcolors
+    from matplotlib.figure import Figure
+
+    from rtobjax.reports.plots import _surface
+
+    rng = np.random.default_rng(5)
+    X, Y = np.meshgrid(np.linspace(1, 4, 23), np.linspace(1, 4, 17))
+    Z = np.sin(3 * X) * np.cos(2 * Y) + 0.1 * rng.standard_normal(X.shape)
+    colors = mcolors.to_rgba_array(rng.choice(["#fde725", "#3b528b", "#d62728"], X.size)).reshape(X.shape + (4,))
+    kw = dict(linewidth=0, antialiased=False, shade=shade)
+    if shade:
+        kw["lightsource"] = mcolors.LightSource(azdeg=300, altdeg=55)
+
+    def png(draw, z):
+        fig = Figure(figsize=(4, 3), dpi=80)
+        ax = fig.add_subplot(projection="3d", computed_zorder=False)
+        draw(ax, z)
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        return buf.getvalue()
+
+    for z in (Z, np.where(X + Y > 7, np.nan, Z)):
+        ref = png(lambda ax, z: ax.plot_surface(X, Y, z, facecolors=colors, rstride=1, cstride=1, **dict(kw)), z)
+        got = png(lambda ax, z: _surface(ax, X, Y, z, colors, 1, **dict(kw)), z)
+        assert got == ref
