@@ -29,7 +29,7 @@ import pytest
 from scipy import optimize
 
 import rtobjax
-from rtobjax.analysis.frequency import frequency_point
+from rtobjax.analysis.frequency_report import frequency_point
 from rtobjax.loops.base import state_space
 from rtobjax.numerics.frequency import DROP2, margins, response
 
@@ -312,3 +312,15 @@ def test_unstable_and_invalid_points_are_nan(case):
         assert all(np.isnan(v[unstable]) for k, v in out.items() if k not in ("stable", "valid"))
     assert not out["valid"][invalid] and not out["stable"][invalid]
     assert all(np.isnan(v[invalid]) for k, v in out.items() if k not in ("stable", "valid"))
+
+
+def test_analysis_frequency_stays_the_function():
+    # the report's module is not named like the function: importing it (as
+    # the first call does) must not rebind rtobjax.analysis.frequency
+    import rtobjax.analysis as an
+    import rtobjax.analysis.frequency_report  # noqa: F401
+
+    p = rtobjax.RIGID.params("hard")
+    first = an.frequency(p)
+    assert callable(an.frequency)
+    np.testing.assert_array_equal(np.asarray(an.frequency(p)["force_bandwidth"]), np.asarray(first["force_bandwidth"]))

@@ -159,7 +159,7 @@ def zeros(params, loop: Loop | str = RIGID, output: str | None = None) -> jnp.nd
 
 @functools.cache
 def _frequency_point(loop: Loop):
-    from rtobjax.analysis.frequency import frequency_point
+    from rtobjax.analysis.frequency_report import frequency_point
 
     return functools.partial(frequency_point, loop=loop)
 
@@ -168,7 +168,7 @@ def frequency(params, loop: Loop | str = RIGID) -> Mapping[str, jnp.ndarray]:
     """Frequency-domain report of ``loop`` at every point of ``params``
     (fields broadcast together): force bandwidth, peaks, gain/phase/delay
     margins and sensitivity peak (the ``frequency`` metric group; definitions,
-    units and methods in :mod:`rtobjax.analysis.frequency`), a dict of arrays
+    units and methods in :mod:`rtobjax.analysis.frequency_report`), a dict of arrays
     of the broadcast shape. NaN at unstable points (``stable`` False)."""
     loop = get_loop(loop)
     out, shape = _evaluate(_frequency_point(loop), loop, params)

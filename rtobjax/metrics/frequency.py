@@ -1,7 +1,7 @@
 """The ``frequency`` metric group: how good a stable design is. Force
 bandwidth and peak of ``tau_env / tau_cmd`` and of ``tau_ext_hat /
 tau_cmd``, gain, phase and delay margins of the force loop broken at the
-loop's gain, and the sensitivity peak (:mod:`rtobjax.analysis.frequency`;
+loop's gain, and the sensitivity peak (:mod:`rtobjax.analysis.frequency_report`;
 exact methods, :mod:`rtobjax.numerics.frequency`). Any loop.
 
 Every measure is NaN where the point is invalid or its loop unstable
@@ -41,7 +41,7 @@ METRICS: tuple[Metric, ...] = (
 
 
 def _frequency(loop, p, extra):
-    from rtobjax.analysis.frequency import frequency_point
+    from rtobjax.analysis.frequency_report import frequency_point
 
     return frequency_point(p, loop)
 

@@ -59,7 +59,7 @@ def point_report(loop: Loop, params, time_options: dict | None = None) -> dict[s
     import jax
 
     from rtobjax.analysis import analyze_point
-    from rtobjax.analysis.frequency import frequency_point
+    from rtobjax.analysis.frequency_report import frequency_point
     from rtobjax.analysis.generic import zeros_point
     from rtobjax.metrics.time import time_settings
     from rtobjax.simulation import loop_time
