@@ -129,6 +129,11 @@ _SIGMA = 0.7  # angular offset of the starting circles (Bini 1996)
 _BLOCK = 8192  # points per block under vmap
 _REAL_TOL = 0.25  # |Im x| / Re x up to which a root x of R is taken as real
 _SINKS = 14  # most outputs one fused value may feed (see _fused)
+#: degrees whose near-double stage (C') is cut from the polish stage after it:
+#: measured per degree (BENCHMARKS.md, 2026-12-22): degree 7 then runs 4-5x
+#: faster (0.23 -> 0.9-1.3 M roots/s), 3-6, 8 and 9 are unchanged and 10-12
+#: slower (XLA's fusion of the two stages is a heuristic, not a rule)
+_CUT_NEAR_DOUBLE = frozenset({7})
 
 
 def _times_pow2(x, k):
@@ -372,6 +377,9 @@ def _solve(c, iters):
         new_r.append(jnp.where(near, x + tr, zr[k]))
         new_i.append(jnp.where(near, ti, zi[k]))
     zr, zi = new_r, new_i
+    if n in _CUT_NEAR_DOUBLE:
+        out = _fused(zr + zi)
+        zr, zi = out[:n], out[n:]
     # D. polish: one more Aberth step for every root; error bounds
     sr, si = _pair_sums(zr, zi)
     bnd2 = []
