@@ -134,6 +134,11 @@ _SINKS = 14  # most outputs one fused value may feed (see _fused)
 #: faster (0.23 -> 0.9-1.3 M roots/s), 3-6, 8 and 9 are unchanged and 10-12
 #: slower (XLA's fusion of the two stages is a heuristic, not a rule)
 _CUT_NEAR_DOUBLE = frozenset({7})
+#: from this degree up, each Aberth sweep materialises its pair sums before the
+#: updates (one fusion, :func:`_fused`), instead of one loop body fusing both:
+#: degree 11 0.14 -> 0.28, 12 0.12 -> 0.20, 14 0.012 -> 0.056, 16 0.005 -> 0.034
+#: M roots/s, degree 10 slower (0.43 -> 0.32), BENCHMARKS.md, 2026-12-22
+_CUT_PAIRS = 11
 
 
 def _times_pow2(x, k):
@@ -328,6 +333,9 @@ def _solve(c, iters):
 
     def sweep(zr, zi, fr):
         sr, si = _pair_sums(zr, zi)
+        if n >= _CUT_PAIRS:
+            out = _fused(sr + si)
+            sr, si = out[:n], out[n:]
         zr, zi, fr = list(zr), list(zi), list(fr)
         for k in range(n):
             wr, wi = _aberth(*_knuth(hc, zr[k], zi[k]), sr[k], si[k])
