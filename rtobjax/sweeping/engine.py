@@ -168,8 +168,9 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
     coords = tuple(coords)
     fixed = {n: v for n, v in spec.fixed.items() if n in spec.loop.field_names or n in EXTRA_PARAMS}
     fixed_vals = jnp.asarray(list(fixed.values()), dtype=jnp.float64)
-    key = _structure(spec, layout, devices, tuple(fixed))
-    jitted = _jitted(spec, layout, devices, tuple(fixed)) if key is None else _cached(key, spec, layout, devices)
+    names = tuple(fixed)
+    key = _structure(spec, layout, devices, names)
+    jitted = _jitted(spec, layout, devices, names) if key is None else _cached(key, spec, layout, devices, names)
     tile = layout.tile
 
     def call(c: int):
@@ -201,11 +202,11 @@ _KERNELS: dict = {}
 _KERNELS_KEPT = 8
 
 
-def _cached(key, spec, layout, devices):
+def _cached(key, spec, layout, devices, fixed_names: tuple):
     if key not in _KERNELS:
         while len(_KERNELS) >= _KERNELS_KEPT:
             _KERNELS.pop(next(iter(_KERNELS)))
-        _KERNELS[key] = _jitted(spec, layout, devices, key[5])
+        _KERNELS[key] = _jitted(spec, layout, devices, fixed_names)
     return _KERNELS[key]
 
 
