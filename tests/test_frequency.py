@@ -317,10 +317,14 @@ def test_unstable_and_invalid_points_are_nan(case):
 def test_analysis_frequency_stays_the_function():
     # the report's module is not named like the function: importing it (as
     # the first call does) must not rebind rtobjax.analysis.frequency
+    # (checked without computing: a call's first step, _frequency_point, is
+    # where the import happens; compiling the report cost this test ~20 s)
     import rtobjax.analysis as an
+
+    fn = an.frequency
     import rtobjax.analysis.frequency_report  # noqa: F401
 
-    p = rtobjax.RIGID.params("hard")
-    first = an.frequency(p)
-    assert callable(an.frequency)
-    np.testing.assert_array_equal(np.asarray(an.frequency(p)["force_bandwidth"]), np.asarray(first["force_bandwidth"]))
+    an._frequency_point.cache_clear()
+    an._frequency_point(rtobjax.RIGID)  # imports the report module
+    assert an.frequency is fn and callable(an.frequency)
+    assert rtobjax.frequency is fn

@@ -38,11 +38,22 @@ def test_bad_grid_env(monkeypatch):
     assert paper._grid(None) == 11
 
 
+@pytest.mark.slow
 def test_paper_job_reduced(tmp_path):
+    """The job in-process, one figure, with PDFs. Off by default: the README's
+    `rtobjax paper` command runs the whole job (``--grid 5``) in
+    tests/test_readme.py, and :func:`check_paper_report` checks its report
+    there the same way (a second run of the job cost ~50 s of the suite)."""
     rep = paper.run_paper(tmp_path / "out", grid=9, progress=False, only=("fig4_soft",), pdf=True)
+    check_paper_report(rep, grid=9, pdf=True)
+
+
+def check_paper_report(rep, grid: int, pdf: bool = False):
+    """``rep`` (REPORT.md of ``rtobjax paper --grid grid``): its images exist
+    (with PDF twins when ``pdf``), and its numbers are the atlases'."""
     out = rep.parent
     text = rep.read_text()
-    # every image the report shows exists, is a non-blank PNG, and has a PDF twin
+    # every image the report shows exists, is a non-blank PNG (and has a PDF twin)
     imgs = re.findall(r"!\[[^\]]*\]\(([^)]+\.png)\)", text)
     for want in (
         "fig4_soft_paper.png",
@@ -61,11 +72,12 @@ def test_paper_job_reduced(tmp_path):
     for name in imgs:
         img = mpimg.imread(str(out / name))
         assert img.shape[0] > 300 and img.std() > 0.01
-        assert (out / name).with_suffix(".pdf").stat().st_size > 1000
-    assert "reduced grid (9 per axis)" in text
+        if pdf:
+            assert (out / name).with_suffix(".pdf").stat().st_size > 1000
+    assert f"reduced grid ({grid} per axis)" in text
     # the numbers in the report are the atlas's
     with rtobjax.open_atlas(out / "atlases" / "fig4_soft.h5") as a:
-        assert a.shape == (2, 3, 9, 9)
+        assert a.shape == (2, 3, grid, grid)
         f1, st = a["f1"], a["stable"]
         false = np.mean((f1 > 0) & ~st, axis=(2, 3))
     for i, row in enumerate(f"| ({c}) |" for c in "abcdef"):
@@ -83,7 +95,13 @@ def test_paper_job_reduced(tmp_path):
             assert f"| {bw.ravel()[k]:.3g}, {gm.ravel()[k]:.3g}," in line
         else:
             assert "| unstable |" in line
-    assert f"is stable in {int(stable_nom.sum())} and" in sec
+    # the summary counts the nominal's stable panels over every figure the job ran
+    n_stable = 0
+    for path in sorted((out / "atlases").glob("*.h5")):
+        with rtobjax.open_atlas(path) as a:
+            i = int(np.argmin(np.abs(np.log(a.axes["g_d"] / 300))))
+            n_stable += int(a["stable"][:, :, i, i].sum())
+    assert f"is stable in {n_stable} and" in sec
     # Figs. 8/9: each run's verdict from its poles in the report
     assert "K_p = 3000: unstable although f1 > 0" in text
     assert "Fig. 9" in text and "g_d = g_r = 300 (nominal): unstable" in text

@@ -72,6 +72,13 @@ def _same_guidelines_as_the_paper_job(scratch: Path):
         assert (scratch / name).read_text() == (scratch / "results" / "paper" / name).read_text(), name
 
 
+def _paper_report_from_its_atlases(scratch: Path):
+    # the report's images and numbers (tests/test_paper.py's checks, on this run)
+    from test_paper import check_paper_report
+
+    check_paper_report(scratch / "results" / "paper" / "REPORT.md", grid=5)
+
+
 def _large_atlas_is_whole(scratch: Path):
     import h5py
 
@@ -104,6 +111,7 @@ RULES: dict[str, Rule] = {
         ".venv/bin/rtobjax paper -o results/paper --grid 5 --quiet",
         "the 151 x 151 grid takes ~1 min on 2 cores; --grid 5 runs every step of the job",
         writes=tuple(f"results/paper/{f}" for f in (*_PAPER_OUT, *_PAPER_FIGS, *_PAPER_ATLASES)),
+        check=_paper_report_from_its_atlases,
     ),
     "rtobjax plot results/paper/atlases/fig4_soft.h5 --metric spectral_abscissa --where J=0.0072 --where K_p=400 "
     "-o sa.png": Rule(),
