@@ -87,6 +87,29 @@ def test_equals_or_beats_the_dense_grid_and_its_refinement(tuned):
     assert got >= fine.best_objective * (1 - RTOL_REFINE)
 
 
+def test_the_figure_map_equals_the_sweep_engine_grid(tuned):
+    """The figure's design map (the tuner's own exact evaluation) against the
+    sweep engine on the same 41 x 41 grid: the same worst-case objective to
+    rounding, and the same feasible set (a point may flip only where a
+    constraint holds with equality to ~1e-9)."""
+    from types import SimpleNamespace
+
+    from rtobjax.tuning.views import design_map
+
+    spec, res, _ = tuned
+    got = design_map(SimpleNamespace(spec=spec, design=res["design"], starts=spec.starts), 41)
+    ref = grid_search(spec, 41)
+    for k in ref.axes:
+        np.testing.assert_array_equal(got.axes[k], ref.axes[k])
+    fin = np.isfinite(ref.objective)
+    np.testing.assert_array_equal(np.isfinite(got.objective), fin)
+    np.testing.assert_allclose(got.objective[fin], ref.objective[fin], rtol=1e-9)
+    flips = np.count_nonzero(got.feasible != ref.feasible)
+    assert flips <= 2, flips
+    assert ref.feasible.any() and not ref.feasible.all()
+    assert got.best == ref.best or flips
+
+
 def test_pareto_front_is_non_dominated(tuned):
     _spec, res, _ = tuned
     front = res["pareto"]

@@ -72,6 +72,35 @@ def _compiled(problem: Problem, forward: bool = True):
     return jax.jit(jax.vmap(value_and_grad, in_axes=axes)), jax.jit(jax.vmap(merit_metrics, in_axes=axes))
 
 
+def batch_size(starts: int) -> int:
+    """Rows per call of the exact evaluation of a run with ``starts`` starts
+    (a line search tries every step of :data:`STEPS` at once)."""
+    return starts * len(STEPS)
+
+
+def _evaluate(ev, B, Z, mu, barrier, log_obj, scale):
+    """``ev`` over any number of rows of ``Z``, in batches of ``B`` (the last padded)."""
+    outs = []
+    for i in range(0, len(Z), B):
+        z, b = Z[i : i + B], barrier[i : i + B]
+        pad = B - len(z)
+        if pad:
+            z = np.concatenate([z, np.repeat(z[-1:], pad, 0)])
+            b = np.concatenate([b, np.repeat(b[-1:], pad, 0)])
+        r = jax.tree.map(np.asarray, ev(jnp.asarray(z), mu, jnp.asarray(b), log_obj, scale))
+        outs.append(jax.tree.map(lambda x, n=B - pad: x[:n], r))
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
+
+
+def exact_metrics(problem: Problem, U: np.ndarray, starts: int) -> dict:
+    """``{metric: (N, C)}`` at the designs ``U`` ((N, d) unit coordinates),
+    by the exact evaluation of a run with ``starts`` starts: the kernel that
+    run compiled (same problem, same batch size), not a second one."""
+    _, ev = _compiled(problem)
+    U = np.asarray(U, dtype=float)
+    return _evaluate(ev, batch_size(starts), U, MUS[0], np.zeros(len(U), bool), True, 1.0)[2]
+
+
 def optimize(problem: Problem, U0: np.ndarray, iterations: int, tolerance: float, progress=None) -> dict:
     """Optimise every start ``U0`` (N, d) (unit coordinates). Returns a dict of
     numpy arrays: ``U`` (N, d) final designs, ``metrics`` ``{name: (N, C)}``
@@ -82,20 +111,10 @@ def optimize(problem: Problem, U0: np.ndarray, iterations: int, tolerance: float
     N, d = U0.shape
     S = len(STEPS)
     vg, ev = _compiled(problem)
-    B = N * S  # one batch size for every exact evaluation: one compilation
+    B = batch_size(N)  # one batch size for every exact evaluation: one compilation
 
     def evaluate(Z, mu, barrier, log_obj, scale):
-        """``ev`` over any number of rows, in batches of ``B`` (the last padded)."""
-        outs = []
-        for i in range(0, len(Z), B):
-            z, b = Z[i : i + B], barrier[i : i + B]
-            pad = B - len(z)
-            if pad:
-                z = np.concatenate([z, np.repeat(z[-1:], pad, 0)])
-                b = np.concatenate([b, np.repeat(b[-1:], pad, 0)])
-            r = jax.tree.map(np.asarray, ev(jnp.asarray(z), mu, jnp.asarray(b), log_obj, scale))
-            outs.append(jax.tree.map(lambda x, n=B - pad: x[:n], r))
-        return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
+        return _evaluate(ev, B, Z, mu, barrier, log_obj, scale)
 
     Z = np.array(U0, dtype=float)
     barrier = np.zeros(N, bool)

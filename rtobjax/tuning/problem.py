@@ -43,6 +43,11 @@ def _safe_log(x, ok):
     return jnp.log(jnp.where(ok, x, 1.0))
 
 
+#: ``id(spec) -> (spec, Problem)`` (:meth:`Problem.of`); TuneSpec is a mutable
+#: dataclass, not hashable, and its entry holds it, so an id is never reused
+_PROBLEMS: dict[int, tuple] = {}
+
+
 class Problem:
     """The compiled pieces of one :class:`TuneSpec`.
 
@@ -50,6 +55,16 @@ class Problem:
     every metric the problem reads, plus ``spectral_abscissa``,
     ``natural_frequency`` and ``valid``, exact as an atlas stores them.
     """
+
+    @classmethod
+    def of(cls, spec: TuneSpec) -> Problem:
+        """The one Problem of ``spec`` (the same object each call, so that its
+        compiled kernels are reused: ``rtobjax tune --plot`` maps the design
+        plane with the run's own exact evaluation)."""
+        hit = _PROBLEMS.get(id(spec))
+        if hit is None or hit[0] is not spec:
+            hit = _PROBLEMS[id(spec)] = (spec, cls(spec))
+        return hit[1]
 
     def __init__(self, spec: TuneSpec):
         self.spec = spec

@@ -129,7 +129,7 @@ def tune(
         spec = parse_tune(spec)
     n = spec.starts if starts is None else int(starts)
     rng = np.random.default_rng(spec.seed if seed is None else seed)
-    problem = Problem(spec)
+    problem = Problem.of(spec)
     U0 = rng.random((n, problem.d))
     out = optimize(problem, U0, spec.iterations, spec.tolerance, progress=progress)
     m, F = out["metrics"], out["feasible"]

@@ -7,12 +7,14 @@ consumes these."""
 from __future__ import annotations
 
 import math
+import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rtobjax.tuning.grid import GridResult, grid_search
+from rtobjax.tuning.grid import GridResult
+from rtobjax.tuning.optimize import exact_metrics
 from rtobjax.tuning.problem import Problem
 from rtobjax.tuning.run import TuneResult
 
@@ -23,12 +25,34 @@ DEFAULT_RESOLUTION = 121
 
 def design_map(result: TuneResult, resolution: int | None = None) -> GridResult:
     """The objective's worst case and the feasible set on a ``resolution``
-    grid of the first (two) design variables, the others at the best design."""
+    grid of the first (two) design variables, the others at the best design.
+
+    Evaluated by the run's own exact evaluation (:func:`exact_metrics`: the
+    kernel that checked the tuned design, so the map and the result come from
+    the same numbers and nothing is compiled again; the sweep engine's
+    :func:`~rtobjax.tuning.grid.grid_search` is the independent reference the
+    tests compare the tuner with)."""
+    t0 = time.perf_counter()
     spec = result.spec
     n = resolution or spec.plot.get("resolution", DEFAULT_RESOLUTION)
-    shown = [v.name for v in spec.variables[:2]]
-    at = {k: v for k, v in result.design.items() if k not in shown}
-    return grid_search(spec, {k: n for k in shown}, at=at)
+    shown = spec.variables[:2]
+    axes = {v.name: (np.geomspace if v.scale == "log" else np.linspace)(v.lo, v.hi, n) for v in shown}
+    shape = tuple(len(a) for a in axes.values())
+    grids = dict(zip(axes, np.meshgrid(*axes.values(), indexing="ij"), strict=True))
+    size = int(np.prod(shape))
+    cols = [grids[v.name].ravel() if v.name in grids else np.full(size, result.design[v.name]) for v in spec.variables]
+    U = np.stack([v.to_unit(c) for v, c in zip(spec.variables, cols, strict=True)], axis=-1)
+    problem = Problem.of(spec)
+    m = exact_metrics(problem, U, result.starts)
+    feas = np.all(np.asarray(problem.exact_feasible(m)), axis=-1).reshape(shape)
+    sign = 1.0 if spec.sense == "maximize" else -1.0
+    worst = (sign * np.min(sign * m[spec.objective], axis=-1)).reshape(shape)
+    best, best_obj = None, float("nan")
+    if feas.any():
+        idx = np.unravel_index(int(np.argmax(np.where(feas, sign * worst, -np.inf))), shape)
+        best = {k: float(a[i]) for (k, a), i in zip(axes.items(), idx, strict=True)}
+        best_obj = float(worst[idx])
+    return GridResult(axes, worst, feas, best, best_obj, time.perf_counter() - t0)
 
 
 def step_responses(result: TuneResult, t_end: float | None = None, n_steps: int | None = None) -> dict:
@@ -47,7 +71,7 @@ def step_responses(result: TuneResult, t_end: float | None = None, n_steps: int 
         bws = [b for b in bws if math.isfinite(b) and b > 0]
         t_end = 25.0 / min(bws) if bws else 1.0
     n_steps = n_steps or spec.plot.get("n_steps", 2000)
-    problem = Problem(spec)
+    problem = Problem.of(spec)
     u = jnp.asarray([v.to_unit(result.design[v.name]) for v in spec.variables])
     grid = Grid(float(t_end), int(n_steps))
     table = {k: jnp.asarray(v) for k, v in problem.case_table.items()}
