@@ -191,7 +191,117 @@ def routh_stable(c):
     return functools.reduce(jnp.logical_and, [r > 0 for r in R])
 
 
-def _balance(A, sweeps):
+def _entries(A):
+    """``A`` (n, n) as a list of rows of scalars. The reductions below work on
+    these: under ``vmap`` each entry is an (N,) vector of the batch, so every
+    operation is elementwise over the points (SIMD across them), where
+    whole-matrix operations on (N, n, n) would reduce over axes of 4-9
+    elements (BENCHMARKS.md, the generic path's polynomials)."""
+    n = A.shape[-1]
+    return [[A[i, j] for j in range(n)] for i in range(n)]
+
+
+#: largest matrix reduced in scalar form (:func:`_entries`); larger ones go
+#: through whole-matrix operations, which compile 2-4x faster there and run
+#: within 1.3-1.6x (BENCHMARKS.md, the generic path's polynomials)
+SCALAR_MAX = 5
+
+
+def _reduced(A, sweeps):
+    """Balanced upper Hessenberg form of ``A`` (n, n): the scalar form up to
+    ``SCALAR_MAX``, the whole-matrix one above (the same arithmetic)."""
+    if A.shape[-1] <= SCALAR_MAX:
+        return _hessenberg(_balance(_entries(A), sweeps))
+    return _hessenberg_matrix(_balance_matrix(A, sweeps))
+
+
+def _stage(tree):
+    """One materialised stage (:func:`rtobjax.numerics.fusion.fused`): XLA's
+    CPU fusion would otherwise recompute each entry once per consumer, and
+    every entry of a step feeds every entry of the next."""
+    from .fusion import fused
+
+    return fused(tree)
+
+
+def _balance(a, sweeps):
+    """``D^-1 A D`` with ``D`` diagonal, entries powers of two (so exact, and
+    the spectrum and characteristic polynomial are unchanged): the balancing
+    of Parlett & Reinsch (1969), "Balancing a matrix for calculation of
+    eigenvalues and eigenvectors", Numer. Math. 13 (Golub & Van Loan, Matrix
+    Computations, 4th ed., sec. 7.5.7), in a simultaneous form: each sweep
+    takes the off-diagonal 1-norms ``c_i`` of every column and ``r_i`` of
+    every row and scales index i by ``2^round(log2(r_i / c_i) / 4)`` (half of
+    the step that would equalise them, as all indices move at once; a full
+    step swaps the two entries of a 2 x 2), where that reduces
+    ``c_i + r_i`` by 5 % (LAPACK ``gebal``'s test). A fixed number of sweeps
+    (measured on D A D^-1, D in 1e-6..1e6, n = 2..8, error relative to the
+    sum of |terms|: 1 sweep 2e-9, 2 3e-14, 4 (default) 2e-15, 6 8e-16). One
+    sweep is O(n^2) scalar operations, cheaper under ``vmap`` than the
+    classical one index at a time.
+    The exponents are found without gradient; A's gradient flows through the
+    final scaling."""
+    n = len(a)
+    if n < 2:  # no off-diagonal entries: nothing to balance
+        return a
+    X = [[jax.lax.stop_gradient(x) for x in row] for row in a]
+    d = [None] * n  # None: a factor of exactly 1 so far
+    for _ in range(sweeps):
+        ab = [[jnp.abs(x) for x in row] for row in X]
+        c = [functools.reduce(jnp.add, [ab[i][j] for i in range(n) if i != j]) for j in range(n)]
+        r = [functools.reduce(jnp.add, [ab[i][j] for j in range(n) if j != i]) for i in range(n)]
+        f, finv = [], []
+        for i in range(n):
+            ok = (c[i] > 0) & (r[i] > 0)
+            ci, ri = jnp.where(ok, c[i], 1), jnp.where(ok, r[i], 1)
+            e = (_exponent(ri) - _exponent(ci) + 2) >> 2
+            fi, gi = _pow2(e, ci.dtype), _pow2(-e, ci.dtype)
+            ok = ok & (ci * fi + ri * gi < 0.95 * (ci + ri))
+            f.append(jnp.where(ok, fi, 1))
+            finv.append(jnp.where(ok, gi, 1))
+        X = [[X[i][j] * f[j] * finv[i] for j in range(n)] for i in range(n)]
+        d = [f[i] if d[i] is None else d[i] * f[i] for i in range(n)]
+        X, d = _stage((X, d))
+    d = [jax.lax.stop_gradient(x) for x in d]
+    dinv = [1 / x for x in d]
+    return [[a[i][j] * d[j] * dinv[i] for j in range(n)] for i in range(n)]
+
+
+def _hessenberg(a):
+    """Upper Hessenberg ``Q^T A Q`` by Householder reflections ``P_k``
+    (acting on rows/columns k+1..n-1, zeroing column k below the
+    subdiagonal), Golub & Van Loan, sec. 7.4.3; backward stable. Entries
+    below the subdiagonal are set to exact zeros. ``P_0`` maps column 0
+    below the diagonal onto ``e_1`` (used by :func:`ss_numerator`)."""
+    n = len(a)
+    a = [list(row) for row in a]
+    zero = jnp.zeros_like(a[0][0])
+    for k in range(n - 2):
+        rows = range(k + 1, n)
+        ss = functools.reduce(jnp.add, [a[i][k] * a[i][k] for i in rows])
+        nrm = jnp.where(ss > 0, jnp.sqrt(jnp.where(ss > 0, ss, 1)), 0)
+        x1 = a[k + 1][k]
+        v = {i: a[i][k] for i in rows}
+        v[k + 1] = x1 + jnp.where(x1 >= 0, nrm, -nrm)
+        vv = functools.reduce(jnp.add, [v[i] * v[i] for i in rows])
+        beta = jnp.where(vv > 0, 2 / jnp.where(vv > 0, vv, 1), 0)
+        bv = {i: beta * v[i] for i in rows}
+        # from the left, on columns k.. (those before k are zero below the
+        # subdiagonal: set so at the end, and read by nothing)
+        for j in range(k, n):
+            sj = functools.reduce(jnp.add, [v[i] * a[i][j] for i in rows])
+            for i in rows:
+                a[i][j] = a[i][j] - bv[i] * sj
+        # from the right, on every row
+        for i in range(n):
+            ti = functools.reduce(jnp.add, [a[i][j] * v[j] for j in rows])
+            for j in rows:
+                a[i][j] = a[i][j] - ti * bv[j]
+        a = _stage(a)
+    return [[zero if i > j + 1 else a[i][j] for j in range(n)] for i in range(n)]
+
+
+def _balance_matrix(A, sweeps):
     """``D^-1 A D`` with ``D`` diagonal, entries powers of two (so exact, and
     the spectrum and characteristic polynomial are unchanged): the balancing
     of Parlett & Reinsch (1969), "Balancing a matrix for calculation of
@@ -226,7 +336,7 @@ def _balance(A, sweeps):
     return A * d[None, :] * (1 / d)[:, None]
 
 
-def _hessenberg(A):
+def _hessenberg_matrix(A):
     """Upper Hessenberg ``Q^T A Q`` by Householder reflections ``P_k``
     (acting on rows/columns k+1..n-1, zeroing column k below the
     subdiagonal), Golub & Van Loan, sec. 7.4.3; backward stable. Entries
@@ -260,9 +370,9 @@ def _hessenberg_det(H, lead):
     block, held as i+1 scalars). O(n^3) multiply-adds, no division; written
     on scalars, so that under ``vmap`` every operation is elementwise over
     the batch (4x faster than on coefficient vectors)."""
-    n = H.shape[-1]
-    h = [[H[i, j] for j in range(n)] for i in range(n)]
-    zero = jnp.zeros((), H.dtype)
+    h = H if isinstance(H, list) else _entries(H)
+    n = len(h)
+    zero = jnp.zeros_like(h[0][0])
     p = [[zero + 1]]
     for i in range(n):
         q = p[i]
@@ -300,8 +410,7 @@ def charpoly(A, sweeps: int = 4):
     operation; for large batches call it in cache-sized blocks (e.g.
     ``jax.lax.map(charpoly, A, batch_size=4096)``)."""
     A = _float(A)
-    H = _hessenberg(_balance(A, sweeps))
-    return _hessenberg_det(H, (1,) * A.shape[-1])
+    return _hessenberg_det(_reduced(A, sweeps), (1,) * A.shape[-1])
 
 
 def ss_numerator(A, b, c, d=0.0, sweeps: int = 4):
@@ -326,8 +435,7 @@ def ss_numerator(A, b, c, d=0.0, sweeps: int = 4):
     b, c, d = jnp.asarray(b, dt), jnp.asarray(c, dt), jnp.asarray(d, dt)
     n = A.shape[-1]
     K = jnp.concatenate([jnp.concatenate([-d[None], c])[None, :], jnp.concatenate([-b[:, None], A], axis=1)])
-    H = _hessenberg(_balance(K, sweeps))
-    return _hessenberg_det(H, (0,) + (1,) * n)[1:]
+    return _hessenberg_det(_reduced(K, sweeps), (0,) + (1,) * n)[1:]
 
 
 def polyval_jw(c, w):
