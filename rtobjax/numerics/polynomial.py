@@ -203,13 +203,14 @@ def _entries(A):
 
 #: largest matrix reduced in scalar form (:func:`_entries`); larger ones go
 #: through whole-matrix operations, which compile 2-4x faster there and run
-#: within 1.3-1.6x (BENCHMARKS.md, the generic path's polynomials)
+#: 1.2-2.3x slower (BENCHMARKS.md, the generic path's polynomials)
 SCALAR_MAX = 5
 
 
 def _reduced(A, sweeps):
     """Balanced upper Hessenberg form of ``A`` (n, n): the scalar form up to
-    ``SCALAR_MAX``, the whole-matrix one above (the same arithmetic)."""
+    ``SCALAR_MAX``, the whole-matrix one above (the same algorithm; sums
+    may round in another order)."""
     if A.shape[-1] <= SCALAR_MAX:
         return _hessenberg(_balance(_entries(A), sweeps))
     return _hessenberg_matrix(_balance_matrix(A, sweeps))
@@ -302,22 +303,8 @@ def _hessenberg(a):
 
 
 def _balance_matrix(A, sweeps):
-    """``D^-1 A D`` with ``D`` diagonal, entries powers of two (so exact, and
-    the spectrum and characteristic polynomial are unchanged): the balancing
-    of Parlett & Reinsch (1969), "Balancing a matrix for calculation of
-    eigenvalues and eigenvectors", Numer. Math. 13 (Golub & Van Loan, Matrix
-    Computations, 4th ed., sec. 7.5.7), in a simultaneous form: each sweep
-    takes the off-diagonal 1-norms ``c_i`` of every column and ``r_i`` of
-    every row and scales index i by ``2^round(log2(r_i / c_i) / 4)`` (half of
-    the step that would equalise them, as all indices move at once; a full
-    step swaps the two entries of a 2 x 2), where that reduces
-    ``c_i + r_i`` by 5 % (LAPACK ``gebal``'s test). A fixed number of sweeps
-    (measured on D A D^-1, D in 1e-6..1e6, n = 2..8, error relative to the
-    sum of |terms|: 1 sweep 2e-9, 2 3e-14, 4 (default) 2e-15, 6 8e-16). One
-    sweep is a few whole-matrix operations, cheaper under ``vmap`` than the
-    classical one index at a time.
-    The exponents are found without gradient; A's gradient flows through the
-    final scaling."""
+    """:func:`_balance` on the (n, n) array ``A`` in whole-matrix operations
+    (the same algorithm, for matrices above ``SCALAR_MAX``)."""
     n = A.shape[-1]
     off = ~jnp.eye(n, dtype=bool)
     X, d = jax.lax.stop_gradient(A), jnp.ones(n, A.dtype)
@@ -337,11 +324,8 @@ def _balance_matrix(A, sweeps):
 
 
 def _hessenberg_matrix(A):
-    """Upper Hessenberg ``Q^T A Q`` by Householder reflections ``P_k``
-    (acting on rows/columns k+1..n-1, zeroing column k below the
-    subdiagonal), Golub & Van Loan, sec. 7.4.3; backward stable. Entries
-    below the subdiagonal are set to exact zeros. ``P_0`` maps column 0
-    below the diagonal onto ``e_1`` (used by :func:`ss_numerator`)."""
+    """:func:`_hessenberg` on the (n, n) array ``A`` in whole-matrix
+    operations (for matrices above ``SCALAR_MAX``)."""
     n = A.shape[-1]
     idx = jnp.arange(n)
     for k in range(n - 2):
@@ -406,8 +390,9 @@ def charpoly(A, sweeps: int = 4):
     10^U(-6, 6)) loses up to ~3e-6 of that scale (``np.poly``, via LAPACK
     eigenvalues, ~1e-7).
 
-    Speed: each Householder step and balancing sweep is a whole-matrix
-    operation; for large batches call it in cache-sized blocks (e.g.
+    Speed: up to ``SCALAR_MAX`` the reduction runs on scalars (elementwise
+    over a vmapped batch), above it in whole-matrix operations; for large
+    batches call it in cache-sized blocks (e.g.
     ``jax.lax.map(charpoly, A, batch_size=4096)``)."""
     A = _float(A)
     return _hessenberg_det(_reduced(A, sweeps), (1,) * A.shape[-1])
