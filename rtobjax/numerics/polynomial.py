@@ -21,6 +21,7 @@ import jax.numpy as jnp
 
 from .bits import exponent as _exponent
 from .bits import pow2 as _pow2
+from .fusion import fused
 
 __all__ = ["MARGINAL_RTOL", "Routh", "charpoly", "polyval_jw", "routh", "routh_stable", "ss_numerator"]
 
@@ -208,21 +209,13 @@ SCALAR_MAX = 5
 
 
 def _reduced(A, sweeps):
-    """Balanced upper Hessenberg form of ``A`` (n, n): the scalar form up to
-    ``SCALAR_MAX``, the whole-matrix one above (the same algorithm; sums
-    may round in another order)."""
+    """Balanced upper Hessenberg form of ``A`` (n, n) as entries
+    (:func:`_entries`): the scalar form up to ``SCALAR_MAX``, the
+    whole-matrix one above (the same algorithm; sums may round in another
+    order)."""
     if A.shape[-1] <= SCALAR_MAX:
         return _hessenberg(_balance(_entries(A), sweeps))
-    return _hessenberg_matrix(_balance_matrix(A, sweeps))
-
-
-def _stage(tree):
-    """One materialised stage (:func:`rtobjax.numerics.fusion.fused`): XLA's
-    CPU fusion would otherwise recompute each entry once per consumer, and
-    every entry of a step feeds every entry of the next."""
-    from .fusion import fused
-
-    return fused(tree)
+    return _entries(_hessenberg_matrix(_balance_matrix(A, sweeps)))
 
 
 def _balance(a, sweeps):
@@ -246,7 +239,7 @@ def _balance(a, sweeps):
     if n < 2:  # no off-diagonal entries: nothing to balance
         return a
     X = [[jax.lax.stop_gradient(x) for x in row] for row in a]
-    d = [None] * n  # None: a factor of exactly 1 so far
+    d = [jnp.ones_like(X[0][0])] * n
     for _ in range(sweeps):
         ab = [[jnp.abs(x) for x in row] for row in X]
         c = [functools.reduce(jnp.add, [ab[i][j] for i in range(n) if i != j]) for j in range(n)]
@@ -261,8 +254,11 @@ def _balance(a, sweeps):
             f.append(jnp.where(ok, fi, 1))
             finv.append(jnp.where(ok, gi, 1))
         X = [[X[i][j] * f[j] * finv[i] for j in range(n)] for i in range(n)]
-        d = [f[i] if d[i] is None else d[i] * f[i] for i in range(n)]
-        X, d = _stage((X, d))
+        d = [d[i] * f[i] for i in range(n)]
+        # one materialised stage per sweep (and per Householder step below):
+        # XLA's CPU fusion would recompute each entry once per consumer, and
+        # every entry of a step feeds every entry of the next
+        X, d = fused((X, d))
     d = [jax.lax.stop_gradient(x) for x in d]
     dinv = [1 / x for x in d]
     return [[a[i][j] * d[j] * dinv[i] for j in range(n)] for i in range(n)]
@@ -298,7 +294,7 @@ def _hessenberg(a):
             ti = functools.reduce(jnp.add, [a[i][j] * v[j] for j in rows])
             for j in rows:
                 a[i][j] = a[i][j] - ti * bv[j]
-        a = _stage(a)
+        a = fused(a)
     return [[zero if i > j + 1 else a[i][j] for j in range(n)] for i in range(n)]
 
 
@@ -341,9 +337,10 @@ def _hessenberg_matrix(A):
     return jnp.where(idx[:, None] > idx[None, :] + 1, 0, A)
 
 
-def _hessenberg_det(H, lead):
+def _hessenberg_det(h, lead):
     """Coefficients (descending, (n+1,)) of ``det(diag(lead) s - H)`` for upper
-    Hessenberg ``H`` (n, n) and static 0/1 ``lead``: the La Budde / Hyman
+    Hessenberg ``H`` (n, n), given as its entries ``h`` (:func:`_entries`), and
+    static 0/1 ``lead``: the La Budde / Hyman
     recurrence on the leading principal minors (Rehman & Ipsen, "La Budde's
     method for computing characteristic polynomials", 2011; Wilkinson, The
     Algebraic Eigenvalue Problem, sec. 7.11),
@@ -354,7 +351,6 @@ def _hessenberg_det(H, lead):
     block, held as i+1 scalars). O(n^3) multiply-adds, no division; written
     on scalars, so that under ``vmap`` every operation is elementwise over
     the batch (4x faster than on coefficient vectors)."""
-    h = H if isinstance(H, list) else _entries(H)
     n = len(h)
     zero = jnp.zeros_like(h[0][0])
     p = [[zero + 1]]

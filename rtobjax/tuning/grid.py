@@ -1,6 +1,7 @@
 """The dense-grid search of a tune problem, by the sweep engine: the
-reference :func:`rtobjax.tune` must equal or beat, the map its figure draws,
-and the baseline of ``rtobjax bench tune``.
+reference :func:`rtobjax.tune` must equal or beat (and the figure's map,
+:func:`rtobjax.tuning.views.design_map`, is compared with), and the baseline
+of ``rtobjax bench tune``.
 
 Each case is one in-memory sweep (:func:`rtobjax.sweep`) over the design
 variables (``geomspace`` on a log scale, ``linspace`` on a linear one), with
@@ -19,7 +20,7 @@ import numpy as np
 from rtobjax.tuning.problem import Problem
 from rtobjax.tuning.spec import TuneSpec
 
-__all__ = ["GridResult", "grid_search"]
+__all__ = ["GridResult", "axis_values", "grid_result", "grid_search"]
 
 
 class GridResult(NamedTuple):
@@ -64,7 +65,7 @@ def grid_search(
             lo, hi = max(lo, ranges[v.name][0]), min(hi, ranges[v.name][1])
         kind = "geomspace" if v.scale == "log" else "linspace"
         params[v.name] = {kind: [float(lo), float(hi), int(counts[v.name])]}
-        axes[v.name] = (np.geomspace if kind == "geomspace" else np.linspace)(lo, hi, counts[v.name])
+        axes[v.name] = axis_values(v, lo, hi, counts[v.name])
     per_case = []
     for name, _vals in spec.cases:
         ci = problem.case_names.index(name)
@@ -82,6 +83,15 @@ def grid_search(
     for key in set(spec.metrics) | {"valid", "spectral_abscissa", "natural_frequency"}:
         cols = [r[key] if key in r else np.full(shape, np.nan if key != "valid" else 1.0) for r in per_case]
         m[key] = np.stack(cols, axis=-1)
+    return grid_result(problem, axes, m, t0)
+
+
+def grid_result(problem: Problem, axes: dict[str, np.ndarray], m: dict, t0: float) -> GridResult:
+    """The :class:`GridResult` of the metrics ``m`` (``{metric: (n_1, ...,
+    n_d, C)}``, every case) on the grid ``axes``; ``t0``: when the work began
+    (``time.perf_counter``)."""
+    spec = problem.spec
+    shape = tuple(len(a) for a in axes.values())
     feas = np.all(np.asarray(problem.exact_feasible(m)), axis=-1)
     sign = 1.0 if spec.sense == "maximize" else -1.0
     worst = sign * np.min(sign * m[spec.objective], axis=-1)
@@ -92,6 +102,12 @@ def grid_search(
         best = {k: float(a[i]) for (k, a), i in zip(axes.items(), idx, strict=True)}
         best_obj = float(worst[idx])
     return GridResult(axes, worst, feas, best, best_obj, time.perf_counter() - t0)
+
+
+def axis_values(v, lo: float, hi: float, n: int) -> np.ndarray:
+    """``n`` grid values of design variable ``v`` on [lo, hi]: geometric on a
+    log scale, linear otherwise (as the sweeps' ``geomspace`` / ``linspace``)."""
+    return (np.geomspace if v.scale == "log" else np.linspace)(lo, hi, n)
 
 
 def _sweep_dict(doc: dict, sweep, source: str) -> dict[str, np.ndarray]:

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rtobjax.tuning.grid import GridResult
+from rtobjax.tuning.grid import GridResult, axis_values, grid_result
 from rtobjax.tuning.optimize import exact_metrics
 from rtobjax.tuning.problem import Problem
 from rtobjax.tuning.run import TuneResult
@@ -36,23 +36,15 @@ def design_map(result: TuneResult, resolution: int | None = None) -> GridResult:
     spec = result.spec
     n = resolution or spec.plot.get("resolution", DEFAULT_RESOLUTION)
     shown = spec.variables[:2]
-    axes = {v.name: (np.geomspace if v.scale == "log" else np.linspace)(v.lo, v.hi, n) for v in shown}
+    axes = {v.name: axis_values(v, v.lo, v.hi, n) for v in shown}
     shape = tuple(len(a) for a in axes.values())
     grids = dict(zip(axes, np.meshgrid(*axes.values(), indexing="ij"), strict=True))
     size = int(np.prod(shape))
     cols = [grids[v.name].ravel() if v.name in grids else np.full(size, result.design[v.name]) for v in spec.variables]
     U = np.stack([v.to_unit(c) for v, c in zip(spec.variables, cols, strict=True)], axis=-1)
     problem = Problem.of(spec)
-    m = exact_metrics(problem, U, result.starts)
-    feas = np.all(np.asarray(problem.exact_feasible(m)), axis=-1).reshape(shape)
-    sign = 1.0 if spec.sense == "maximize" else -1.0
-    worst = (sign * np.min(sign * m[spec.objective], axis=-1)).reshape(shape)
-    best, best_obj = None, float("nan")
-    if feas.any():
-        idx = np.unravel_index(int(np.argmax(np.where(feas, sign * worst, -np.inf))), shape)
-        best = {k: float(a[i]) for (k, a), i in zip(axes.items(), idx, strict=True)}
-        best_obj = float(worst[idx])
-    return GridResult(axes, worst, feas, best, best_obj, time.perf_counter() - t0)
+    m = {k: v.reshape(shape + v.shape[1:]) for k, v in exact_metrics(problem, U, result.starts).items()}
+    return grid_result(problem, axes, m, t0)
 
 
 def step_responses(result: TuneResult, t_end: float | None = None, n_steps: int | None = None) -> dict:
