@@ -282,6 +282,41 @@ def test_analyze_blocks_and_caller_jit_agree_with_the_point_kernel():
                 np.testing.assert_allclose(g, w, rtol=RTOL_ROOT, atol=1e-12 if k == "damping_ratio" else 0, err_msg=k)
 
 
+def test_calls_up_to_a_block_share_one_compiled_kernel():
+    # every call of at most BLOCK points is padded to one block, whichever
+    # fields vary: one compiled program (a new batch size used to cost a
+    # 2-5 s compile); the values are those of a large call (the unpadded
+    # path) at the same points, and the poles numpy's eigenvalues
+    from rtobjax.loops.rigid.stability import BLOCK, _analyze_jit, _poles_flat
+
+    rng = np.random.default_rng(5)
+    n = BLOCK + 77
+    big = Params.preset("soft", J=10 ** rng.uniform(-4, -2, n), g_d=10 ** rng.uniform(1, 4, n), g_r=300.0)
+    ref = analyze(big)
+    kernel = _analyze_jit(jax.default_backend())
+    analyze(Params.preset("soft", J=0.0072)), poles(Params.preset("soft", J=0.0072))
+    before = kernel._cache_size(), _poles_flat._cache_size()
+    for m in (1, 3, 250, BLOCK):
+        sub = Params(*(v[:m] if np.ndim(v) else v for v in big))
+        got = analyze(sub)
+        for k, w in ref.items():
+            g, w = np.asarray(got[k]), np.asarray(w)[:m]
+            assert g.shape == (m,), k
+            if w.dtype == bool:  # (off the marginal band: the programs may round differently)
+                firm = ~np.asarray(ref["marginal"])[:m]
+                np.testing.assert_array_equal(g[firm], w[firm], err_msg=k)
+            else:
+                np.testing.assert_allclose(g, w, rtol=RTOL_ROOT, atol=1e-12 if k == "damping_ratio" else 0, err_msg=k)
+        pol = np.asarray(poles(sub))
+        full = Params(*(jnp.broadcast_to(jnp.asarray(v, float), (m,)) for v in sub))
+        A = np.asarray(jax.vmap(lambda q: state_space(q)[0])(full))
+        for i in np.unique(np.linspace(0, m - 1, 20).astype(int)):
+            assert rel_root_error(pol[i], np.linalg.eigvals(A[i])) < RTOL_ROOT, (m, i)
+        # a field that varies in one call and is fixed in the next
+        analyze(Params.preset("hard", K_p=np.linspace(1, 400, m)))
+    assert (kernel._cache_size(), _poles_flat._cache_size()) == before
+
+
 def test_unknown_preset():
     with pytest.raises(ValueError, match="unknown preset"):
         Params.preset("squishy")

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["BLOCK", "CPU_OPTIONS", "flat_params", "is_traced", "vmap_points", "blocked"]
+__all__ = ["BLOCK", "CPU_OPTIONS", "flat_params", "is_traced", "vmap_points", "blocked", "one_block"]
 
 #: XLA options of jitted batch kernels on CPU: 512-bit vectors where the CPU
 #: has them (LLVM ignores the preference elsewhere); XLA's default is 256.
@@ -86,3 +86,33 @@ def blocked(block_fn, p, block: int = BLOCK):
         return jnp.concatenate([head, s[-1, block - tail :]])
 
     return jax.tree.map(join, stacked)
+
+
+def one_block(kernel, p, block: int = BLOCK):
+    """``kernel`` (jitted, over flat fields) at the ``(N,)`` and 0-d fields of
+    ``p``, a call of at most ``block`` points padded to exactly ``block``
+    (the last point repeated, 0-d fields broadcast) and cut back to N.
+
+    Every call of up to ``block`` points then runs the one compiled program,
+    whatever N and whichever fields vary: a kernel compiled per input shape
+    costs seconds per new shape (2-3 s for the rigid report, tens for a
+    frequency report) against ~1.6 ms to compute a whole block. Larger calls
+    go to ``kernel`` as they are (one program per N; the padding and the
+    broadcast 0-d fields would cost memory traffic there). The padded points
+    are computed and dropped; every point's value is the kernel's, wherever
+    it sits in the block (elementwise code)."""
+    n = next(x.shape[0] for x in p if x.ndim)
+    if n > block:
+        return kernel(p)
+    # padded and cut on the host: jnp's concatenate and slices would each be
+    # compiled once per N, which is what this function avoids
+    fields = []
+    for x in p:
+        x = np.asarray(x)
+        if not x.ndim:
+            x = np.full((block,), x)
+        elif n < block:
+            x = np.concatenate([x, np.full((block - n,), x[-1])])
+        fields.append(x)
+    out = kernel(type(p)(*fields))
+    return jax.tree.map(lambda v: jnp.asarray(np.asarray(v)[:n]), out)

@@ -53,7 +53,7 @@ import jax.numpy as jnp
 
 from rtobjax.loops.rigid.model import CharPoly, char_poly, char_poly_kp, char_poly_scaled, mismatch
 from rtobjax.loops.rigid.params import FIELDS, NONNEGATIVE_FIELDS, POSITIVE_FIELDS, Params, validate
-from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, blocked, flat_params, is_traced, vmap_points
+from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, blocked, flat_params, is_traced, one_block, vmap_points
 from rtobjax.numerics.fusion import fused
 from rtobjax.numerics.roots import cubic_real_roots, pow2_below_inverse, quadratic_roots, quartic_factors, quartic_roots
 
@@ -376,7 +376,7 @@ def _analyze_jit(backend: str):
 def _analyze_flat(p: Params):
     # inside a caller's jit, compiler_options are not allowed (nor needed)
     backend = jax.default_backend()
-    return _analyze_fn(backend)(p) if is_traced(p) else _analyze_jit(backend)(p)
+    return _analyze_fn(backend)(p) if is_traced(p) else one_block(_analyze_jit(backend), p)
 
 
 @jax.jit
@@ -398,6 +398,10 @@ def analyze(params: Params) -> Mapping[str, jnp.ndarray]:
     Concrete bad input raises ``ValueError`` naming the field; inside ``jit`` or
     ``vmap`` (traced values) bad points get ``valid = False``, NaN floats and
     False booleans instead.
+
+    Calls of up to :data:`~rtobjax.numerics.batch.BLOCK` points run one
+    compiled program, padded to a block (:func:`~rtobjax.numerics.batch.one_block`),
+    so a new batch size does not compile again.
     """
     # the values are checked by the kernel itself (``valid``), not by a
     # separate pass over the inputs (4 ns per point, 5 % of the report);
@@ -419,4 +423,4 @@ def poles(params: Params) -> jnp.ndarray:
     descending real part. Computed in jnp (no LAPACK), so it runs on a GPU."""
     validate(params)
     flat, shape = flat_params(params)
-    return _poles_flat(flat).reshape(shape + (4,))
+    return one_block(_poles_flat, flat).reshape(shape + (4,))
