@@ -84,6 +84,7 @@ class Stop(Exception):
     pass
 
 
+@pytest.mark.slow  # ~22 s; two processes on jax.distributed run by default
 def test_parts_resume_and_merge_in_any_order(tmp_path):
     sweep = tmp_path / "s.toml"
     sweep.write_text(SWEEP.format(n=12))

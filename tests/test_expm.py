@@ -322,6 +322,7 @@ def test_estimate_realisation_is_well_conditioned_at_the_stiff_point():
     assert sl.expm_cond(_filter_realisation(p) * h) > 1e12
 
 
+@pytest.mark.slow  # ~17 s
 def test_stiff_loop_point_is_stable_in_the_simulation():
     p = r.RIGID.params(**STIFF_POINT)
     assert bool(r.analyze(p)["stable"])

@@ -221,6 +221,7 @@ def test_margins_against_python_control(case):
     assert max(worst.values()) <= RTOL, worst
 
 
+@pytest.mark.slow  # ~25 s; the peaks are checked against python-control by default
 def test_peaks_against_a_refined_dense_sweep(case):
     """Peak gains and the sensitivity peak against a 4000-point log grid over
     10 decades refined by bounded optimisation (:func:`_refined_max`), on

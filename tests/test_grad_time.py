@@ -89,9 +89,10 @@ def _points(loop, n, seed):
     return x[stable][:n]
 
 
-#: the two-inertia case (~35 s of compile) runs with -m slow; its digital
-#: loop shares the rigid digital case's code path
-SLOW_CASES = {"two_inertia-digital"}
+#: run with -m slow: the two-inertia case (~35 s of compile; its digital
+#: loop shares the rigid digital case's code path) and the nonlinear one
+#: (~23 s; the linear and digital cases differentiate the same scan)
+SLOW_CASES = {"two_inertia-digital", "rigid-nonlinear"}
 
 
 @pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES else c for c in CASES])

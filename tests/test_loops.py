@@ -165,6 +165,9 @@ def _filtered_points(n, seed=0):
     )
 
 
+# ~35 s of compile; the built-in loops are checked against numpy eigenvalues by default (above,
+# tests/test_two_inertia.py, tests/test_rigid_sensing.py)
+@pytest.mark.slow
 def test_eight_state_loop_against_numpy():
     p = _filtered_points(20_000)
     gen = r.analyze(p, FILTERED8)
@@ -259,6 +262,8 @@ def test_readme_loop_walkthrough():
     assert np.max(np.abs(np.asarray(out["spectral_abscissa"]) - ev.real.max(axis=1)) / scale) < 1e-9
 
 
+# ~20 s; minimum_phase is checked against numpy's roots of the numerators by default (tests/test_stability.py)
+@pytest.mark.slow
 def test_zeros_of_each_output_against_scipy():
     import scipy.signal as ss
 

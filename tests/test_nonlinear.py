@@ -44,6 +44,7 @@ def test_smooth_coulomb_4th_order():
     assert np.all(orders > 3.5), orders
 
 
+@pytest.mark.slow  # ~40 s of compiles (one per refinement)
 def test_kinks_converge():
     nl = lambda s: Nonlinear(i_max=4.0, theta_c=0.002, tau_c=0.01, substeps=s)  # noqa: E731
     ys = [_y(nl(s)) for s in (1, 2, 4, 8)]
@@ -105,6 +106,7 @@ def _lsim(p, t):
     return y
 
 
+@pytest.mark.slow  # ~25 s
 def test_stiff_stable_loop_is_not_reported_diverged():
     assert _stable(STIFF)  # independently of rtobjax: numpy's eigenvalues
     exact = time_metrics(STIFF, t_end=T_END, n_steps=N)

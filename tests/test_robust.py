@@ -226,6 +226,7 @@ def _first_crossing(designs, D, cap, steps=24, bisect=32):
     return np.where(has, b, np.inf)
 
 
+@pytest.mark.slow  # ~45 s
 def test_robust_margin_against_brute_force(spec):
     """>= 200 random designs with a finite margin: the brute-force margin
     (rays through every vertex, edge and face centre of the box and 150

@@ -101,6 +101,7 @@ def test_fig9_separate_cutoffs_restabilise():
     assert list(m["diverged"]) == [True, False, False]
 
 
+@pytest.mark.slow  # ~20 s
 def test_diverged_matches_pole_analysis_random():
     rng = np.random.default_rng(7)
     n = 30000

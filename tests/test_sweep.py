@@ -264,7 +264,8 @@ n_steps = 200
 """
 
 
-@pytest.mark.parametrize("chunk", [64, 100000])
+# the 64-point chunks (~20 s: a compile per thread layout) run with -m slow
+@pytest.mark.parametrize("chunk", [pytest.param(64, marks=pytest.mark.slow), 100000])
 def test_time_group_threads_and_blocks_match_time_metrics(chunk, monkeypatch):
     # the engine runs scan-bound sweeps on one thread per core and in
     # sub-blocks; neither may change a value, and the values must equal

@@ -74,6 +74,8 @@ def test_tuned_design_meets_every_constraint_in_every_case(tuned):
     assert res["converged"] >= 1 and 1 <= res["distinct_optima"] <= res["converged"]
 
 
+# the sweep engine's grids: ~70 s of compiles; the tuned design's constraints are checked by default above
+@pytest.mark.slow
 def test_equals_or_beats_the_dense_grid_and_its_refinement(tuned):
     spec, res, _ = tuned
     got = res["objective"]["worst_case"]
@@ -87,6 +89,8 @@ def test_equals_or_beats_the_dense_grid_and_its_refinement(tuned):
     assert got >= fine.best_objective * (1 - RTOL_REFINE)
 
 
+# the sweep engine's grids: ~70 s of compiles; the tuned design's constraints are checked by default above
+@pytest.mark.slow
 def test_the_figure_map_equals_the_sweep_engine_grid(tuned):
     """The figure's design map (the tuner's own exact evaluation) against the
     sweep engine on the same 41 x 41 grid: the same worst-case objective to

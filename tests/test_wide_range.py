@@ -178,6 +178,7 @@ def test_first_unstable_K_p_when_the_stable_set_has_a_gap():
     assert np.isclose(float(g["first_unstable_K_p"]), ref, rtol=1e-8)
 
 
+@pytest.mark.slow  # ~35 s; the gap case below runs by default
 def test_first_unstable_K_p_random_points():
     rng = np.random.default_rng(5)
     n = 12
