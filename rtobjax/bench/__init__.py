@@ -24,6 +24,7 @@ SECTIONS: dict[str, str] = {
     "frequency": ".frequency",
     "tune": ".tune",
     "robust": ".robust",
+    "sizes": ".sizes",
 }
 
 
