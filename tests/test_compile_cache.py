@@ -95,3 +95,55 @@ def test_off_writes_nothing(tmp_path):
     folder = tmp_path / "never"
     _sweep(tmp_path, tmp_path / "a.h5", folder, "--no-compile-cache")
     assert not folder.exists()
+
+
+def _kernel_files(folder: Path) -> set[str]:
+    d = folder / cache.KERNELS
+    return {p.name for p in d.iterdir()} if d.exists() else set()
+
+
+def test_second_run_loads_its_traced_kernel_and_a_damaged_entry_is_replaced(tmp_path):
+    # the first run stores the engine's traced kernel (rtobjax.sweeping.kernel_store),
+    # the second loads it; both atlases equal an in-process sweep that never
+    # used the store (the library does not), dataset for dataset, bit for bit
+    import rtobjax
+
+    folder = tmp_path / "jax-cache"
+    a, b, c = tmp_path / "a.h5", tmp_path / "b.h5", tmp_path / "c.h5"
+    _sweep(tmp_path, a, folder)
+    (entry,) = _kernel_files(folder)
+    path = folder / cache.KERNELS / entry
+    stamp = path.stat().st_mtime_ns
+    _sweep(tmp_path, b, folder)
+    assert _kernel_files(folder) == {entry} and path.stat().st_mtime_ns == stamp  # loaded, not written
+    # a damaged entry (one payload byte flipped) fails its digest: traced and stored again
+    data = bytearray(path.read_bytes())
+    data[-10] ^= 0xFF
+    path.write_bytes(bytes(data))
+    _sweep(tmp_path, c, folder)
+    assert path.read_bytes() != bytes(data)
+    ref = rtobjax.sweep(rtobjax.parse_sweep(SWEEP, source="cache.toml"))
+    for out in (a, b, c):
+        with h5py.File(out) as f:
+            for k, v in ref.items():
+                np.testing.assert_array_equal(f[k][()], np.asarray(v), err_msg=f"{out.name}: {k}")
+
+
+def test_the_store_holds_built_in_loops_only(tmp_path, monkeypatch):
+    # a loop that is not the registry's own (a user's loop file may import
+    # code the store's key cannot see) is traced every time, never stored
+    import dataclasses
+
+    from rtobjax.sweeping import engine, kernel_store
+    from rtobjax.sweeping.spec import parse_sweep
+
+    monkeypatch.setattr(kernel_store, "_DIR", tmp_path / "kernels")
+    monkeypatch.setattr(engine, "_KERNELS", {})
+    spec = parse_sweep(SWEEP.replace('metrics = ["stability"]', 'metrics = ["routh"]'), source="cache.toml")
+    mine = dataclasses.replace(spec, loop=dataclasses.replace(spec.loop, name="mine"))
+    got = engine.make_kernel(mine, engine.layout_for(mine))(0)
+    assert not (tmp_path / "kernels").exists()
+    stored = engine.make_kernel(spec, engine.layout_for(spec))(0)
+    assert len(list((tmp_path / "kernels").iterdir())) == 1
+    for k in got:
+        np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(stored[k]), err_msg=k)

@@ -19,6 +19,10 @@ only you can write to (the default is in your home).
 
 Only kernels that took at least :data:`MIN_COMPILE_SECONDS` to compile are
 stored, so the cache holds the sweep kernels, not every small helper.
+
+The sweep engine's traced kernels go to the sub-folder :data:`KERNELS`
+(:mod:`rtobjax.sweeping.kernel_store`), so that a second run skips the
+trace as well as the compile; ``--no-compile-cache`` turns both off.
 """
 
 from __future__ import annotations
@@ -26,13 +30,16 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["ENV", "MIN_COMPILE_SECONDS", "cache_dir", "enable"]
+__all__ = ["ENV", "KERNELS", "MIN_COMPILE_SECONDS", "cache_dir", "enable"]
 
 #: the environment variable: a folder, or off/0/no/false
 ENV = "RTOBJAX_COMPILE_CACHE"
 
 #: kernels compiled faster than this are not written to the cache [s]
 MIN_COMPILE_SECONDS = 0.5
+
+#: the sub-folder of traced sweep kernels (:mod:`rtobjax.sweeping.kernel_store`)
+KERNELS = "kernels"
 
 _OFF = {"", "0", "off", "no", "false"}
 
@@ -58,10 +65,15 @@ def enable(on: bool = True) -> Path | None:
     import click
     import jax
 
+    from rtobjax.sweeping import kernel_store
+
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
-        return Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+        d = Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+        kernel_store.set_dir(d / KERNELS if on else None)
+        return d
     d = cache_dir() if on else None
     if d is None:
+        kernel_store.set_dir(None)
         return None
     try:
         d.mkdir(parents=True, exist_ok=True)
@@ -74,4 +86,5 @@ def enable(on: bool = True) -> Path | None:
         return None
     jax.config.update("jax_compilation_cache_dir", str(d))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", MIN_COMPILE_SECONDS)
+    kernel_store.set_dir(d / KERNELS)
     return d

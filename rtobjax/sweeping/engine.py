@@ -25,8 +25,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from rtobjax.errors import InputError
+from rtobjax.loops import LOOPS
 from rtobjax.metrics import EXTRA_PARAMS, get_group
 from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, blocked
+from rtobjax.sweeping import kernel_store
 from rtobjax.sweeping.layout import Layout, plan
 from rtobjax.sweeping.spec import SweepSpec
 
@@ -170,12 +172,19 @@ def make_kernel(spec: SweepSpec, layout: Layout, devices=None):
     fixed_vals = jnp.asarray(list(fixed.values()), dtype=jnp.float64)
     names = tuple(fixed)
     key = _structure(spec, layout, devices, names)
-    jitted = _jitted(spec, layout, devices, names) if key is None else _cached(key, spec, layout, devices, names)
     tile = layout.tile
 
-    def call(c: int):
+    def args(c: int):
         lead, t = _lead_index(layout, c)
-        return jitted(jnp.asarray(lead, dtype=jnp.int32), jnp.int32(t * tile), fixed_vals, coords)
+        return jnp.asarray(lead, dtype=jnp.int32), jnp.int32(t * tile), fixed_vals, coords
+
+    if key is None:
+        jitted = _jitted(spec, layout, devices, names)
+    else:
+        jitted = _cached(key, spec, layout, devices, names, args(0))
+
+    def call(c: int):
+        return jitted(*args(c))
 
     return call
 
@@ -202,11 +211,18 @@ _KERNELS: dict = {}
 _KERNELS_KEPT = 8
 
 
-def _cached(key, spec, layout, devices, fixed_names: tuple):
+def _cached(key, spec, layout, devices, fixed_names: tuple, example_args):
     if key not in _KERNELS:
         while len(_KERNELS) >= _KERNELS_KEPT:
             _KERNELS.pop(next(iter(_KERNELS)))
-        _KERNELS[key] = _jitted(spec, layout, devices, fixed_names)
+        kernel = _jitted(spec, layout, devices, fixed_names)
+        if len(devices) == 1 and LOOPS.get(spec.loop.name) is spec.loop:
+            # a built-in loop on one device: the traced kernel is kept on disk
+            # when the command line set a store (rtobjax.sweeping.kernel_store)
+            text = repr((spec.loop.name, *key[1:-1], tuple(f"{d.platform}:{d.id}" for d in devices)))
+            cpu = devices[0].platform == "cpu"
+            kernel = kernel_store.stored(kernel, example_args, text, CPU_OPTIONS if cpu else None)
+        _KERNELS[key] = kernel
     return _KERNELS[key]
 
 
