@@ -20,9 +20,10 @@ only you can write to (the default is in your home).
 Only kernels that took at least :data:`MIN_COMPILE_SECONDS` to compile are
 stored, so the cache holds the sweep kernels, not every small helper.
 
-The sweep engine's traced kernels go to the sub-folder :data:`KERNELS`
+The sweep engine's compiled kernels go to the sub-folder :data:`KERNELS`
 (:mod:`rtobjax.sweeping.kernel_store`), so that a second run skips the
-trace as well as the compile; ``--no-compile-cache`` turns both off.
+trace and the lowering as well as the compile; ``--no-compile-cache``
+turns both off.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ ENV = "RTOBJAX_COMPILE_CACHE"
 #: kernels compiled faster than this are not written to the cache [s]
 MIN_COMPILE_SECONDS = 0.5
 
-#: the sub-folder of traced sweep kernels (:mod:`rtobjax.sweeping.kernel_store`)
+#: the sub-folder of compiled sweep kernels (:mod:`rtobjax.sweeping.kernel_store`)
 KERNELS = "kernels"
 
 _OFF = {"", "0", "off", "no", "false"}

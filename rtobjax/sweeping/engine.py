@@ -217,11 +217,10 @@ def _cached(key, spec, layout, devices, fixed_names: tuple, example_args):
             _KERNELS.pop(next(iter(_KERNELS)))
         kernel = _jitted(spec, layout, devices, fixed_names)
         if len(devices) == 1 and LOOPS.get(spec.loop.name) is spec.loop:
-            # a built-in loop on one device: the traced kernel is kept on disk
+            # a built-in loop on one device: the compiled kernel is kept on disk
             # when the command line set a store (rtobjax.sweeping.kernel_store)
             text = repr((spec.loop.name, *key[1:-1], tuple(f"{d.platform}:{d.id}" for d in devices)))
-            cpu = devices[0].platform == "cpu"
-            kernel = kernel_store.stored(kernel, example_args, text, CPU_OPTIONS if cpu else None)
+            kernel = kernel_store.stored(kernel, example_args, text)
         _KERNELS[key] = kernel
     return _KERNELS[key]
 

@@ -1,31 +1,35 @@
-"""Traced sweep kernels kept on disk (``jax.export``), beside JAX's compile cache.
+"""Compiled sweep kernels kept on disk, beside JAX's compile cache.
 
 JAX's persistent compilation cache keeps compiled programs, but a process
-must still trace a kernel in Python before it can look its program up: for
-the generic path of the six-state ``two_inertia`` loop ~2.5 s of a warm
-run's ~6.5 s start (BENCHMARKS.md). With a store folder set, the engine keeps
-each kernel it traces as a serialized :class:`jax.export.Exported` (its
-StableHLO and calling convention) and a later process loads it instead of
-tracing; the program it then compiles is the stored one, so the compile
-cache serves it too. Both the run that stores and the runs that load
-execute the stored program, so they compute the same bits.
+must still trace a kernel in Python and lower it before it can look its
+program up: for the generic path of the six-state ``two_inertia`` loop
+~4 s of a warm run's ~7.5 s start (BENCHMARKS.md). With a store folder set,
+the engine keeps each kernel it compiles as a serialized executable
+(:mod:`jax.experimental.serialize_executable`, what the compile cache stores
+too) and a later process loads it instead of tracing, lowering and looking
+it up. The first run compiles the program it always did, and later runs
+load that program, so every run computes the same bits.
 
 Only the command line sets a folder (inside its compile cache folder, see
-:mod:`rtobjax.cli.cache`); a library import never does.
+:mod:`rtobjax.cli.cache`); a library import never does. As with JAX's
+cache, an entry is code that runs: keep the folder where only you can write.
 
 What an entry is keyed on (a sha256 over all of it): the kernel's structure
 (loop name, metric groups and options, axis names and lengths, fixed
 fields, dtypes, layout, devices), its argument shapes, the text of every
-module of the installed rtobjax package, and the jax and jaxlib versions. A
-changed source file, JAX or structure gives another entry. Only built-in
-loops are stored: a user's loop file may import code this key does not see.
+module of the installed rtobjax package, the jax and jaxlib versions, the
+backend's platform version and the host CPU's features (an executable
+compiled for one CPU may not run on another sharing the home folder). A
+changed source file, JAX, machine or structure gives another entry. Only
+built-in loops are stored: a user's loop file may import code this key does
+not see.
 
 An entry is ``sha256(payload) hex + newline + payload``; one whose digest
 does not match (a partial write, a damaged disk) is ignored and replaced,
-never deserialized. Entries are written to a temporary name and renamed
-into place. Any failure to store or load (no ``flatbuffers``, an unwritable
-folder) leaves the kernel as traced: the store changes only the start-up
-time, never a value.
+never loaded. Entries are written to a temporary name and renamed into
+place. Any failure to store or load (an unwritable folder, an entry this
+JAX cannot read) leaves the kernel as traced: the store changes only the
+start-up time, never a value.
 """
 
 from __future__ import annotations
@@ -54,16 +58,30 @@ def get_dir() -> Path | None:
 @functools.cache
 def source_digest() -> str:
     """sha256 over the relative path and text of every ``.py`` file of the
-    rtobjax package (sorted), and the jax and jaxlib versions."""
+    rtobjax package (sorted), the jax and jaxlib versions, the default
+    backend's platform version and the host CPU's feature flags."""
+    import platform
+
     import jax
+    import jax.extend.backend
     import jaxlib
 
     root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
     for f in sorted(root.rglob("*.py")):
         h.update(str(f.relative_to(root)).encode() + b"\0" + f.read_bytes() + b"\0")
-    h.update(f"jax {jax.__version__} jaxlib {jaxlib.__version__}".encode())
+    backend = jax.extend.backend.get_backend()
+    h.update(f"jax {jax.__version__} jaxlib {jaxlib.__version__} {backend.platform_version}".encode())
+    h.update(f"{platform.machine()} {platform.processor()}".encode() + _cpu_flags())
     return h.hexdigest()
+
+
+def _cpu_flags() -> bytes:
+    try:
+        with open("/proc/cpuinfo", "rb") as f:
+            return next((line for line in f if line.startswith((b"flags", b"Features"))), b"")
+    except OSError:
+        return b""
 
 
 def _read(path: Path) -> bytes | None:
@@ -87,35 +105,35 @@ def _write(path: Path, payload: bytes) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def stored(jitted, args, key: str, compiler_options=None):
-    """``jitted`` (a ``jax.jit`` function) as the program stored for ``key``
-    and the shapes of ``args``: loaded from the store folder when an intact
-    entry is there, else exported from ``jitted`` and stored. Returns a
-    jitted callable of the same arguments, or ``jitted`` itself when no
-    folder is set or the store fails (see the module docstring)."""
+def stored(jitted, args, key: str):
+    """``jitted`` (a ``jax.jit`` function) compiled for the shapes of
+    ``args``: loaded from the store folder when an intact entry for ``key``
+    is there, else compiled (through JAX's compile cache as usual) and
+    stored. Returns a callable of the same arguments, or ``jitted`` itself
+    when no folder is set or the store fails (see the module docstring)."""
     folder = _DIR
     if folder is None:
         return jitted
     try:
+        import pickle
+
         import jax
-        from jax import export
+        from jax.experimental import serialize_executable
 
         specs = jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype), args)
         name = hashlib.sha256(f"{key}\0{specs!r}\0{source_digest()}".encode()).hexdigest()
-        path = folder / f"kernel-{name}.jaxexport"
+        path = folder / f"kernel-{name}.xla"
         payload = _read(path)
-        exp = None
         if payload is not None:
             try:
-                exp = export.deserialize(bytearray(payload))
-            except Exception:  # an entry this JAX cannot read: export it again
-                exp = None
-        if exp is None:
-            exp = export.export(jitted)(*specs)
-            try:
-                _write(path, bytes(exp.serialize()))
-            except Exception:  # OSError; ImportError without flatbuffers
+                return serialize_executable.deserialize_and_load(*pickle.loads(payload))
+            except Exception:  # an entry this JAX cannot load: compile and store it again
                 pass
-        return jax.jit(exp.call, compiler_options=compiler_options)
+        compiled = jitted.trace(*specs).lower().compile()
+        try:
+            _write(path, pickle.dumps(serialize_executable.serialize(compiled)))
+        except Exception:  # OSError, or an executable that cannot be serialized
+            pass
+        return compiled
     except Exception:  # the store changes start-up time only: run as traced
         return jitted
