@@ -929,8 +929,8 @@ def run_sweep(
         for c, start, count, res in iter_chunks(spec, todo, layout, devices):
             journal.write(c, start, res)
             keep = True  # work is journaled: keep it for --resume
-            if t_first is None:  # includes compilation
-                t_first = (time.perf_counter() - t_loop, count)
+            if t_first is None:  # includes compilation; and when, in Unix time
+                t_first = (time.perf_counter() - t_loop, count, time.time())
             if stream is not None:
                 stream.write(c, res)
             if progress:
@@ -942,7 +942,7 @@ def run_sweep(
                 raise InputError(f"{part}: not every chunk is done; run the remaining shares first")
             attrs = {"write_seconds": 0.0, "loop_seconds": time.perf_counter() - t_loop}
             if t_first is not None:
-                attrs["first_chunk_seconds"], attrs["first_chunk_points"] = t_first
+                attrs["first_chunk_seconds"], attrs["first_chunk_points"], attrs["first_chunk_done_at"] = t_first
             if stream is None or not stream.finish(spec, out, attrs):
                 write_atlas_from_journal(spec, layout, journal, kinds, out)
     except BaseException:
