@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from rtobjax.analysis import generic
 from rtobjax.loops import RIGID, Loop, get_loop
-from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, flat_params, is_traced, vmap_points
+from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, flat_params, is_traced, one_block, vmap_points
 
 __all__ = ["analyze", "analyze_point", "frequency", "routh_point", "poles", "zeros"]
 
@@ -59,20 +59,10 @@ def _by_blocks(point, flat):
     block = BLOCK if backend == "cpu" else GPU_BLOCK
     n = next(x.shape[0] for x in flat if x.ndim)
     kernel = _block_kernel(point, backend)
-    parts = []
-    for start in range(0, n, block):
-        stop = min(start + block, n)
-
-        def cut(x, start=start, stop=stop):
-            if not x.ndim:
-                return jnp.broadcast_to(x, (block,))
-            x = x[start:stop]
-            return (
-                jnp.concatenate([x, jnp.broadcast_to(x[-1:], (block - (stop - start),))]) if stop - start < block else x
-            )
-
-        out = kernel(type(flat)(*(cut(x) for x in flat)))
-        parts.append(jax.tree.map(lambda v, m=stop - start: v[:m], out))
+    parts = [
+        one_block(kernel, type(flat)(*(x[start : start + block] if x.ndim else x for x in flat)), block)
+        for start in range(0, n, block)
+    ]
     return jax.tree.map(lambda *vs: jnp.concatenate(vs), *parts) if len(parts) > 1 else parts[0]
 
 

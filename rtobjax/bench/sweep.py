@@ -80,14 +80,13 @@ def _cli_sweep(sweep_path: Path, out: Path, cache: Path | None = None) -> dict:
         after = f["stable"].size - int(f.attrs["first_chunk_points"])  # 0 when one chunk holds the sweep
         steady = after / loop if loop > 0 and after > 0 else float("nan")
         raw = sum(f[k].size * f[k].dtype.itemsize for k in f if k not in f.attrs["dims"])
-        done_at = float(f.attrs.get("first_chunk_done_at", np.nan))
+        done_at = float(f.attrs["first_chunk_done_at"])
     return {
         "wall": wall,
         # launch -> first chunk computed (start-up, parse, compile or cache
-        # load), from the clock time the sweep recorded; without it, the wall
-        # time less the loop after the first chunk, which keeps the few
-        # tenths of a second after the loop (drain, close, rename)
-        "first": done_at - launched if np.isfinite(done_at) else wall - (loop if loop > 0 else 0.0),
+        # load), from the clock time the sweep recorded (not the wall time
+        # less the loop: that keeps the tail after it, drain, close, rename)
+        "first": done_at - launched,
         "peak_mb": max(peak, before) / 1024,
         "size_mb": out.stat().st_size / 1e6,
         "raw_mb": raw / 1e6,

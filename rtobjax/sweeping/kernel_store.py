@@ -3,7 +3,7 @@
 JAX's persistent compilation cache keeps compiled programs, but a process
 must still trace a kernel in Python and lower it before it can look its
 program up: for the generic path of the six-state ``two_inertia`` loop
-~4 s of a warm run's ~7.5 s start (BENCHMARKS.md). With a store folder set,
+~3.5 s of a warm run's ~6 s start (BENCHMARKS.md). With a store folder set,
 the engine keeps each kernel it compiles as a serialized executable
 (:mod:`jax.experimental.serialize_executable`, what the compile cache stores
 too) and a later process loads it instead of tracing, lowering and looking
@@ -36,23 +36,17 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import os
 from pathlib import Path
 
-__all__ = ["set_dir", "get_dir", "source_digest", "stored"]
+__all__ = ["set_dir", "source_digest", "stored"]
 
 _DIR: Path | None = None
 
 
 def set_dir(folder: str | Path | None) -> None:
-    """Keep traced kernels under ``folder`` (``None``: do not)."""
+    """Keep compiled kernels under ``folder`` (``None``: do not)."""
     global _DIR
     _DIR = None if folder is None else Path(folder)
-
-
-def get_dir() -> Path | None:
-    """The folder :func:`set_dir` set, or ``None``."""
-    return _DIR
 
 
 @functools.cache
@@ -96,13 +90,11 @@ def _read(path: Path) -> bytes | None:
 
 
 def _write(path: Path, payload: bytes) -> None:
+    from rtobjax.atomic import atomic_output
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_bytes(hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_output(path) as tmp:
+        Path(tmp).write_bytes(hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
 
 
 def stored(jitted, args, key: str):
