@@ -244,7 +244,8 @@ def test_short_writes_are_completed(tmp_path, sweep_file, refs, monkeypatch):
 def test_write_failure_marks_nothing_done(tmp_path, sweep_file, refs, monkeypatch, fail):
     """A write that fails (ENOSPC from pwrite, a pwrite of 0 bytes, or a
     deferred error reported by fdatasync, as on NFS) is one InputError naming
-    the journal file, and no chunk whose data is not fully on disk is done."""
+    the journal file; no chunk whose data was not fully written is done, and
+    every done chunk verifies, so --resume completes the atlas."""
     out = tmp_path / "a.h5"
     part = scratch_dir(out)
     real_pwrite, real_sync = os.pwrite, os.fdatasync
@@ -264,7 +265,7 @@ def test_write_failure_marks_nothing_done(tmp_path, sweep_file, refs, monkeypatc
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return real_sync(fd)
 
-    monkeypatch.setattr(store, "FLUSH_SECONDS", 0.0)  # a sync after every chunk
+    monkeypatch.setattr(store, "SYNC_SECONDS", 0.0)  # a sync after every chunk
     if fail == "fdatasync":
         monkeypatch.setattr(os, "fdatasync", fdatasync)
     else:

@@ -222,9 +222,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     n_done = 0
     while time.time() - t0 < 240:
         if done.exists():
-            # done bytes appear once per journal flush (FLUSH_SECONDS): the
-            # first right after the first (compiling) chunk, the next a second
-            # later, which a fast machine may not reach before the sweep ends
+            # a done byte appears as soon as its chunk is journaled
             n_done = int(np.frombuffer(done.read_bytes(), np.uint8).sum())
             if n_done >= 1:
                 break

@@ -9,8 +9,9 @@ While a sweep runs, finished chunks are journaled in a scratch folder
   written at its offset with ``os.pwrite``, every byte count checked;
 - ``crc.u32``: the chunk's CRC-32 (zlib) over its metrics' bytes, in the
   order of ``meta.json``'s ``metrics``;
-- ``done.u8``: one byte per chunk, set only after the chunk's data files were
-  ``fdatasync``-ed and its CRC written (in batches, about once a second);
+- ``done.u8``: one byte per chunk, set right after the chunk's data and CRC
+  were written (the journal is ``fdatasync``-ed in the background every
+  :data:`SYNC_SECONDS`, which bounds what a power loss costs);
 - ``meta.json``: the sweep's sha256, text and layout (written last: a journal
   without it is void), so a resume with another sweep file is refused;
 - ``lock``: ``flock``-ed for the run's lifetime (the kernel releases it when
@@ -20,8 +21,8 @@ While a sweep runs, finished chunks are journaled in a scratch folder
 A process killed at any instant leaves every chunk whose done byte is set
 fully written (the page cache outlives the process); ``--resume``, ``info``
 and ``merge`` verify each done chunk's CRC, and ``--resume`` recomputes those
-that fail (a short write, a disk that filled, a lost page) with the others
-that are not done. A fresh run also streams each chunk into a temporary HDF5
+that fail (a short write, a disk that filled, a page a power loss took)
+with the others that are not done. A fresh run also streams each chunk into a temporary HDF5
 file inside the journal folder (its compression overlaps the next chunk's
 computation); a resumed run discards that file and rebuilds the atlas from
 the journal. If the disk fills while the atlas streams, the stream is
@@ -83,8 +84,11 @@ def _warn(msg: str) -> None:
 _META_VERSION = 2
 #: journal fields that must agree for a resume or a merge
 _SAME_SWEEP = ("sweep_sha256", "loop_sha256", "shape", "chunk_shape", "metrics")
-#: seconds between the journal's data syncs (a done byte waits at most this long)
-FLUSH_SECONDS = 1.0
+#: seconds between the journal's background syncs: what a power loss (not a
+#: killed process) can cost, recomputed by ``--resume`` after its CRC check. A
+#: sweep shorter than this never waits on the disk, and its journal, removed
+#: at the end, may never reach it (BENCHMARKS.md, "The journal's syncs")
+SYNC_SECONDS = 30.0
 #: errno values that mean "the disk (or the file-size limit, or the quota) is full"
 _FULL = {errno.ENOSPC, errno.EFBIG, errno.EDQUOT}
 #: the option that skips the free-space check (named in its error)
@@ -529,6 +533,19 @@ class _Files:
         self.fds, self.done_fd, self.crc_fd = {}, None, None
 
 
+_SYNCER: list = []
+
+
+def _syncer():
+    """The thread journals sync on: not the deflate pool, whose threads would
+    otherwise wait on the disk instead of compressing."""
+    if not _SYNCER:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _SYNCER.append(ThreadPoolExecutor(1, thread_name_prefix="rtobjax-sync"))
+    return _SYNCER[0]
+
+
 class _Journal(_Files):
     """A journal being written (created, or opened for a resume or a merge)."""
 
@@ -544,7 +561,6 @@ class _Journal(_Files):
         hint: str = "rerun with --force",
     ):
         super().__init__(path, layout, dtypes)
-        self.pending: list[tuple[int, int]] = []
         self._flusher = None
         self.t_flush = time.monotonic()
         meta = {
@@ -613,41 +629,42 @@ class _Journal(_Files):
         self._open_all(os.O_RDWR)
 
     def write(self, c: int, start: int, res: dict[str, np.ndarray]):
-        """Write chunk ``c``'s data; its done byte follows at the next :meth:`flush`."""
+        """Write chunk ``c``'s data, then its CRC, then its done byte. A
+        process killed at any point leaves every done chunk whole (the page
+        cache outlives it); what a power loss takes is caught by the CRCs
+        that ``--resume`` verifies. Every :data:`SYNC_SECONDS` the journal is
+        also synced (:meth:`flush`) in the background."""
         crc = 0
         for k, d in self.dtypes.items():
             arr = np.ascontiguousarray(res[k], dtype=d)
             _pwrite_all(self.fds[k], arr, start * d.itemsize, self.path / f"{k}.raw")
             crc = deflate.crc32(arr, crc)
-        self.pending.append((c, crc))
-        if time.monotonic() - self.t_flush >= FLUSH_SECONDS:
+        _pwrite_all(self.crc_fd, np.array([crc], dtype="<u4"), 4 * c, self.path / "crc.u32")
+        _pwrite_all(self.done_fd, b"\x01", c, self.path / "done.u8")  # only after the data and its CRC
+        if time.monotonic() - self.t_flush >= SYNC_SECONDS:
             self.flush(wait=False)
 
     def flush(self, wait: bool = True):
-        """Sync the data written, then set the CRCs and done bytes of its
-        chunks. ``wait=False`` (the periodic flush of :meth:`write`) does it
-        in a pool thread, so the sweep goes on while the disk catches up
-        (1e8-point routh sweep, six interleaved pairs: median 7.8 s against
-        8.6 s; BENCHMARKS.md); its error is raised by the next flush or by
-        :meth:`close`. One flush runs at a time, in order."""
+        """Sync the journal's files to the disk (bounds what a power loss
+        costs; nothing else depends on it). ``wait=False`` (the periodic sync
+        of :meth:`write`) does it on the journal's own sync thread, and does
+        nothing while an earlier one is still syncing, so the sweep never
+        waits on the disk; its error is raised by the next flush or by
+        :meth:`close`."""
+        if not wait and self._flusher is not None and not self._flusher.done():
+            return
         self._join()
-        if self.pending:
-            # dropped first: after a failed sync the kernel may have discarded
-            # the pages, and a second sync would succeed with the data lost
-            pending, self.pending = self.pending, []
-            if wait:
-                self._mark(pending)
-            else:
-                self._flusher = deflate.pool().submit(self._mark, pending)
+        if wait:
+            self._sync_all()
+        else:
+            self._flusher = _syncer().submit(self._sync_all)
         self.t_flush = time.monotonic()
 
-    def _mark(self, pending) -> None:
+    def _sync_all(self) -> None:
         for k, fd in self.fds.items():
             _sync(fd, self.path / f"{k}.raw")
-        for c, crc in pending:
-            _pwrite_all(self.crc_fd, np.array([crc], dtype="<u4"), 4 * c, self.path / "crc.u32")
-        for c, _ in pending:
-            _pwrite_all(self.done_fd, b"\x01", c, self.path / "done.u8")  # only after the data and its CRC
+        _sync(self.crc_fd, self.path / "crc.u32")
+        _sync(self.done_fd, self.path / "done.u8")
 
     def _join(self) -> None:
         """Wait for the background flush; raise its error."""
@@ -873,6 +890,7 @@ def run_sweep(
 
     lock_fd, _ = _lock_journal(part, out)
     hdf = _HDF5Errors().__enter__()
+    ok = False  # whether the run succeeded (its HDF5 files all closed)
     journal = None
     created = False
     keep = True  # whether the journal folder survives an error
@@ -936,15 +954,24 @@ def run_sweep(
             if progress:
                 pts_done += count
                 progress(pts_done, total)
-        journal.flush()
+        # A fresh run's streamed atlas holds every chunk: it is finished without
+        # waiting for the journal's last sync (a run killed from here on leaves a
+        # journal whose unsynced chunks --resume recomputes); the journal is
+        # synced only when the atlas has to be written from it.
+        streamed = stream is not None and stream.f is not None
+        if not streamed:
+            journal.flush()
         if finalize:
-            if not journal.done_mask().all():
+            if not streamed and not journal.done_mask().all():
                 raise InputError(f"{part}: not every chunk is done; run the remaining shares first")
             attrs = {"write_seconds": 0.0, "loop_seconds": time.perf_counter() - t_loop}
             if t_first is not None:
                 attrs["first_chunk_seconds"], attrs["first_chunk_points"], attrs["first_chunk_done_at"] = t_first
-            if stream is None or not stream.finish(spec, out, attrs):
+            if not streamed or not stream.finish(spec, out, attrs):
+                streamed = False
+                journal.flush()
                 write_atlas_from_journal(spec, layout, journal, kinds, out)
+        ok = True
     except BaseException:
         if stream is not None:
             stream.discard()
@@ -961,8 +988,8 @@ def run_sweep(
             os.close(lock_fd)
         raise
     finally:
-        hdf.__exit__()
-    journal.close()
+        hdf.__exit__(*((None, None, None) if ok else ()))
+    journal.close(flush=not streamed)
     if finalize:
         _discard(part, lock_fd)
     else:
@@ -1006,8 +1033,11 @@ class _HDF5Errors:
 
         if self._hooks is not None:
             # h5py objects left in reference cycles (an error's frames) must go
-            # now, quietly: freed during interpreter shutdown they crash it
-            gc.collect()
+            # now, quietly: freed during interpreter shutdown they crash it. A
+            # run that succeeded closed its files itself and skips the full
+            # collection (~0.35 s with JAX's objects alive)
+            if not exc or exc[0] is not None or self.errors:
+                gc.collect()
             for e in self.errors:
                 _forget(e)
             sys.unraisablehook, sys.excepthook = self._hooks
