@@ -116,14 +116,49 @@ def test_second_run_loads_its_traced_kernel_and_a_damaged_entry_is_replaced(tmp_
     stamp = path.stat().st_mtime_ns
     _sweep(tmp_path, b, folder)
     assert _kernel_files(folder) == {entry} and path.stat().st_mtime_ns == stamp  # loaded, not written
-    # a damaged entry (one payload byte flipped) fails its digest: traced and stored again
+    # a damaged entry (one payload byte flipped) fails its digest: never loaded;
+    # compiled again (JAX's own entries removed: see the next test) and stored
     data = bytearray(path.read_bytes())
     data[-10] ^= 0xFF
     path.write_bytes(bytes(data))
+    _drop_jax_entries(folder)
     _sweep(tmp_path, c, folder)
     assert path.read_bytes() != bytes(data)
+    d = tmp_path / "d.h5"
+    _sweep(tmp_path, d, folder)  # runs the replaced entry
     ref = rtobjax.sweep(rtobjax.parse_sweep(SWEEP, source="cache.toml"))
-    for out in (a, b, c):
+    for out in (a, b, c, d):
+        with h5py.File(out) as f:
+            for k, v in ref.items():
+                np.testing.assert_array_equal(f[k][()], np.asarray(v), err_msg=f"{out.name}: {k}")
+
+
+def _drop_jax_entries(folder: Path) -> None:
+    for p in folder.iterdir():
+        if p.name != cache.KERNELS:
+            p.unlink()
+
+
+def test_a_kernel_served_by_jax_cache_is_not_stored(tmp_path):
+    # XLA's CPU runtime serializes an executable it loaded from JAX's cache
+    # without its compiled functions: a store entry made from one failed when
+    # it ran ("NOT_FOUND: Function broadcast_minimum_fusion not found"). Here
+    # the store is emptied while JAX's cache keeps the kernel (as after an
+    # upgrade of rtobjax): the next run uses JAX's entry and stores nothing,
+    # and the run after it still works
+    import rtobjax
+
+    folder = tmp_path / "jax-cache"
+    outs = [tmp_path / f"{i}.h5" for i in range(3)]
+    _sweep(tmp_path, outs[0], folder)
+    assert _kernel_files(folder)
+    for p in (folder / cache.KERNELS).iterdir():
+        p.unlink()
+    _sweep(tmp_path, outs[1], folder)
+    assert not _kernel_files(folder)
+    _sweep(tmp_path, outs[2], folder)
+    ref = rtobjax.sweep(rtobjax.parse_sweep(SWEEP, source="cache.toml"))
+    for out in outs:
         with h5py.File(out) as f:
             for k, v in ref.items():
                 np.testing.assert_array_equal(f[k][()], np.asarray(v), err_msg=f"{out.name}: {k}")

@@ -24,6 +24,14 @@ changed source file, JAX, machine or structure gives another entry. Only
 built-in loops are stored: a user's loop file may import code this key does
 not see.
 
+Only an executable this process compiled is stored. One that JAX's compile
+cache served (its entry written by an earlier run, e.g. before rtobjax's
+sources changed) is used but not stored: XLA's CPU runtime (jaxlib 0.10.2)
+serializes such an executable without its compiled functions, and the
+loaded copy fails when it runs (``NOT_FOUND: Function ..._fusion not
+found``; ``tests/test_compile_cache.py``). Such a kernel keeps JAX's cache
+speed; deleting the cache folder empties both, and the next run stores it.
+
 An entry is ``sha256(payload) hex + newline + payload``; one whose digest
 does not match (a partial write, a damaged disk) is ignored and replaced,
 never loaded. Entries are written to a temporary name and renamed into
@@ -36,6 +44,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import threading
 from pathlib import Path
 
 __all__ = ["set_dir", "source_digest", "stored"]
@@ -76,6 +85,22 @@ def _cpu_flags() -> bytes:
             return next((line for line in f if line.startswith((b"flags", b"Features"))), b"")
     except OSError:
         return b""
+
+
+_HITS = threading.local()
+
+
+@functools.cache
+def _count_cache_hits() -> None:
+    """Count JAX's persistent-cache hits per thread (a compile records its
+    hit on the thread that compiles); registered on the first store."""
+    import jax.monitoring
+
+    def on_event(event: str, **_) -> None:
+        if event == "/jax/compilation_cache/cache_hits":
+            _HITS.n = getattr(_HITS, "n", 0) + 1
+
+    jax.monitoring.register_event_listener(on_event)
 
 
 def _read(path: Path) -> bytes | None:
@@ -121,7 +146,11 @@ def stored(jitted, args, key: str):
                 return serialize_executable.deserialize_and_load(*pickle.loads(payload))
             except Exception:  # an entry this JAX cannot load: compile and store it again
                 pass
+        _count_cache_hits()
+        hits = getattr(_HITS, "n", 0)
         compiled = jitted.trace(*specs).lower().compile()
+        if getattr(_HITS, "n", 0) != hits:  # served by JAX's cache: cannot be serialized again
+            return compiled
         try:
             _write(path, pickle.dumps(serialize_executable.serialize(compiled)))
         except Exception:  # OSError, or an executable that cannot be serialized
