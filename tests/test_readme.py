@@ -46,9 +46,9 @@ class Rule:
     check: Callable[[Path], None] | None = None
 
 
-def _tiny_large_sweep(scratch: Path):
-    """The 1e8-point sweep, its six axes cut to 2-4 values (same file, same name)."""
-    p = scratch / "sweeps" / "large_1e8.toml"
+def _tiny_large_sweep(scratch: Path, name: str = "large_1e8.toml"):
+    """A 1e8-point sweep, its six axes cut to 2-4 values (same file, same name)."""
+    p = scratch / "sweeps" / name
     text, n = re.subn(
         r"(geomspace\s*=\s*\[[^,\]]+,[^,\]]+,\s*)(\d+)(\s*\])",
         lambda m: f"{m.group(1)}{min(int(m.group(2)), 4)}{m.group(3)}",
@@ -79,10 +79,10 @@ def _paper_report_from_its_atlases(scratch: Path):
     check_paper_report(scratch / "results" / "paper" / "REPORT.md", grid=5)
 
 
-def _large_atlas_is_whole(scratch: Path):
+def _large_atlas_is_whole(scratch: Path, name: str = "large_1e8.h5"):
     import h5py
 
-    with h5py.File(scratch / "results" / "large" / "large_1e8.h5", "r") as f:
+    with h5py.File(scratch / "results" / "large" / name, "r") as f:
         assert f["stable"].shape == (4, 4, 4, 4, 4, 4)
 
 
@@ -144,6 +144,12 @@ RULES: dict[str, Rule] = {
         "as written, on the same file with its axes cut to 4 values (4^6 points instead of 1e8)",
         prepare=_tiny_large_sweep,
         check=_large_atlas_is_whole,
+    ),
+    "rtobjax sweep sweeps/joint_routh_1e8.toml -o results/large/joint_routh_1e8.h5": Rule(
+        "",
+        "as written, on the same file with its axes cut to 4 values (4^6 points instead of 1e8)",
+        prepare=lambda scratch: _tiny_large_sweep(scratch, "joint_routh_1e8.toml"),
+        check=lambda scratch: _large_atlas_is_whole(scratch, "joint_routh_1e8.h5"),
     ),
     "rtobjax simulate --preset hard --set J=0.0072 --set K_p=0.1,400 -o traj.h5 --plot fig8.png": Rule(),
     "rtobjax sweep sweeps/paper_uncertain.toml -o results/robust/paper_uncertain.h5": Rule(

@@ -37,6 +37,8 @@ from . import best_of, random_points
 
 #: the shipped 1e8-point sweep: package data ``rtobjax._sweeps`` (the repository's ``sweeps/``)
 SWEEP = resources.files("rtobjax._sweeps") / "large_1e8.toml"
+#: the flexible joint's 1e8-point Routh atlas (issue 13's target: <= 90 s on 2 cores)
+JOINT_SWEEP = resources.files("rtobjax._sweeps") / "joint_routh_1e8.toml"
 
 
 def _bare_kernel(group: str, n: int) -> float:
@@ -120,6 +122,31 @@ def _cold_warm(text: str, d: Path) -> tuple[dict, dict]:
     return _cli_sweep(sp, d / "atlas.h5", d / "cache"), _cli_sweep(sp, d / "atlas.h5", d / "cache")
 
 
+def _joint_check(spec, path: Path, n: int = 20_000, seed: int = 0) -> tuple[int, int, int]:
+    """``(checked, disagreements, marginal)`` of ``n`` random points of the
+    atlas ``path`` of the ``two_inertia`` sweep ``spec``: its ``stable``
+    verdict against the sign of numpy's largest eigenvalue real part of the
+    loop's state matrix at each point's float64 coordinates; points flagged
+    ``marginal``, or whose abscissa is within 1e-9 of the pole scale, decide
+    nothing and are left out of ``checked``."""
+    from rtobjax.loops import get_loop
+    from rtobjax.loops.base import state_space
+
+    loop = get_loop(spec.loop.name)
+    rng = np.random.default_rng(seed)
+    idx = np.unravel_index(rng.choice(spec.size, n, replace=False), spec.shape)
+    with h5py.File(path) as f:
+        stable, marginal = f["stable"][()][idx], f["marginal"][()][idx]
+    vals = {k: np.asarray(v, np.float64)[i] for (k, v), i in zip(spec.axes.items(), idx, strict=True)}
+    vals.update({k: v for k, v in spec.fixed.items() if k in loop.field_names})
+    p = jax.tree.map(lambda a: np.broadcast_to(np.asarray(a, np.float64), (n,)), loop.params(**vals))
+    A = np.asarray(jax.jit(jax.vmap(lambda q: state_space(loop, q)[0]))(p))
+    ev = np.linalg.eigvals(A)
+    absc, scale = ev.real.max(axis=1), np.abs(ev).max(axis=1)
+    clear = ~marginal & (np.abs(absc) > 1e-9 * scale)
+    return int(clear.sum()), int((stable[clear] != (absc < 0)[clear]).sum()), int(marginal.sum())
+
+
 def _grid_params(spec):
     """Every point of ``spec``'s grid as flat ``(N,)`` fields of the rigid
     loop's Params (the sweep's fixed values included), in the atlas' order."""
@@ -194,6 +221,13 @@ def run(quick: bool = False) -> str:
         sp.write_text(st_text.replace('metrics = ["stability"]', 'metrics = ["stability"]\ncompression = "bools"'))
         bo_res = _cli_sweep(sp, Path(d) / "bools.h5", Path(d) / "stability" / "cache")
         g_cold, g_warm = _cold_warm(GENERIC_SWEEP, Path(d) / "generic")
+    joint = parse_sweep(JOINT_SWEEP.read_text(), source=str(JOINT_SWEEP))
+    if quick:
+        joint = None
+    else:
+        with tempfile.TemporaryDirectory(dir=os.environ.get("RTOBJAX_BENCH_DIR")) as d:
+            j_res = _cli_sweep(Path(JOINT_SWEEP), Path(d) / "joint.h5", Path(d) / "cache")  # empty cache
+            j_checked, j_bad, j_marg = _joint_check(joint, Path(d) / "joint.h5")
     st_pps = st_spec.size / st_res["wall"]
     bo_pps = st_spec.size / bo_res["wall"]
     n = spec.size
@@ -219,6 +253,16 @@ def run(quick: bool = False) -> str:
         f"| a second identical sweep reaches its first computed chunk >= 2x sooner (compile cache) | "
         f"{st_res['first']:.1f} s, then {warm['first']:.1f} s: {sooner:.1f}x (`stability`, rigid closed form) | "
         f"{yes[sooner >= 2]} |",
+        *(
+            []
+            if joint is None
+            else [
+                f"| issue 13: `two_inertia` `routh`, {joint.size:.0e} points (`sweeps/joint_routh_1e8.toml`, empty "
+                f"compile cache): wall <= 90 s | {j_res['wall']:.1f} s, peak RSS {j_res['peak_mb']:.0f} MB; "
+                f"{j_bad} of {j_checked:,} random points disagree with numpy eigenvalues of the state matrix "
+                f"({j_marg} marginal left out) | {yes[j_res['wall'] <= 90 and j_bad == 0]} |"
+            ]
+        ),
         f"| the same, a generic-path loop (`two_inertia`, 2 x 61 x 61 points) | "
         f"{g_cold['first']:.1f} s, then {g_warm['first']:.1f} s: {g_cold['first'] / g_warm['first']:.1f}x | "
         f"{yes[g_cold['first'] / g_warm['first'] >= 2]} |",
