@@ -17,7 +17,6 @@ Measures, in one run on this machine:
 from __future__ import annotations
 
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -61,21 +60,35 @@ def _engine_kernel(spec, n_chunks: int = 5) -> float:
     return min(n_chunks, lay.n_chunks) * lay.kernel_size / (time.perf_counter() - t)
 
 
+#: runs its arguments and writes their peak resident memory [KiB] to the file
+#: ``argv[1]``. A child started from this (large) bench process would be charged
+#: the parent's resident memory at its exec (Linux carries the old address
+#: space's high-water mark into ``ru_maxrss``); started from this small
+#: process, the figure is the sweep's own
+_PEAK_RSS = (
+    "import resource, subprocess, sys; r = subprocess.run(sys.argv[2:]); "
+    "open(sys.argv[1], 'w').write(str(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)); "
+    "sys.exit(r.returncode)"
+)
+
+
 def _cli_sweep(sweep_path: Path, out: Path, cache: Path | None = None) -> dict:
     """One ``rtobjax sweep`` subprocess; ``cache``: its compile-cache folder
     (``RTOBJAX_COMPILE_CACHE``; default: the user's own)."""
     env = dict(os.environ)
     if cache is not None:
         env["RTOBJAX_COMPILE_CACHE"] = str(cache)
+    rss = out.with_name(out.name + ".rss")
     t, launched = time.perf_counter(), time.time()
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     subprocess.run(
-        [sys.executable, "-m", "rtobjax", "sweep", str(sweep_path), "-o", str(out), "--force", "--quiet"],
+        [sys.executable, "-c", _PEAK_RSS, str(rss), sys.executable, "-m", "rtobjax", "sweep", str(sweep_path)]
+        + ["-o", str(out), "--force", "--quiet"],
         check=True,
         env=env,
     )
     wall = time.perf_counter() - t
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    peak = int(rss.read_text())
+    rss.unlink()
     with h5py.File(out) as f:
         write_s = float(f.attrs["write_seconds"])
         loop = float(f.attrs["loop_seconds"]) - float(f.attrs["first_chunk_seconds"])
@@ -89,7 +102,7 @@ def _cli_sweep(sweep_path: Path, out: Path, cache: Path | None = None) -> dict:
         # load), from the clock time the sweep recorded (not the wall time
         # less the loop: that keeps the tail after it, drain, close, rename)
         "first": done_at - launched,
-        "peak_mb": max(peak, before) / 1024,
+        "peak_mb": peak / 1024,
         "size_mb": out.stat().st_size / 1e6,
         "raw_mb": raw / 1e6,
         "write_s": write_s,
