@@ -955,9 +955,9 @@ def run_sweep(
                 pts_done += count
                 progress(pts_done, total)
         # A fresh run's streamed atlas holds every chunk: it is finished without
-        # waiting for the journal's last sync (a run killed from here on leaves a
-        # journal whose unsynced chunks --resume recomputes); the journal is
-        # synced only when the atlas has to be written from it.
+        # waiting for the journal's last sync (a process killed from here on
+        # leaves every chunk done in the page cache, for --resume); the journal
+        # is synced only when the atlas has to be written from it.
         streamed = stream is not None and stream.f is not None
         if not streamed:
             journal.flush()
