@@ -182,3 +182,32 @@ def test_the_store_holds_built_in_loops_only(tmp_path, monkeypatch):
     assert len(list((tmp_path / "kernels").iterdir())) == 1
     for k in got:
         np.testing.assert_array_equal(np.asarray(got[k]), np.asarray(stored[k]), err_msg=k)
+
+
+def test_the_store_keeps_its_most_recently_used_entries(tmp_path, monkeypatch):
+    # in-process, a small kernel: the store holds MAX_ENTRIES entries; a load
+    # marks its entry used, a write removes the least recently used beyond that
+    import jax
+    import jax.numpy as jnp
+
+    from rtobjax.sweeping import kernel_store
+
+    monkeypatch.setattr(kernel_store, "MAX_ENTRIES", 2)
+    monkeypatch.setattr(kernel_store, "_DIR", None)
+    kernel_store.set_dir(tmp_path)
+    f = jax.jit(lambda x: jnp.sin(x) * 2.0)
+    x = jnp.linspace(0.0, 1.0, 8)
+
+    def store(key: str) -> set[str]:
+        k = kernel_store.stored(f, (x,), key)
+        np.testing.assert_array_equal(np.asarray(k(x)), np.asarray(f(x)))
+        return {p.name for p in tmp_path.iterdir()}
+
+    (a,) = store("a")
+    (b,) = store("b") - {a}
+    os.utime(tmp_path / a, (1000, 1000))  # a older than b
+    os.utime(tmp_path / b, (2000, 2000))
+    assert store("a") == {a, b}  # loaded (not written): a is now the most recent
+    assert (tmp_path / a).stat().st_mtime > 2000
+    (c,) = store("c") - {a, b}
+    assert {p.name for p in tmp_path.iterdir()} == {a, c}  # b, the least recently used, went

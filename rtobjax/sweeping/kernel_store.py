@@ -32,6 +32,10 @@ loaded copy fails when it runs (``NOT_FOUND: Function ..._fusion not
 found``; ``tests/test_compile_cache.py``). Such a kernel keeps JAX's cache
 speed; deleting the cache folder empties both, and the next run stores it.
 
+The folder keeps the :data:`MAX_ENTRIES` most recently used entries (a load
+touches its entry; a write removes the least recently used beyond that), so
+that years of sweep shapes and upgrades do not fill the disk.
+
 An entry is ``sha256(payload) hex + newline + payload``; one whose digest
 does not match (a partial write, a damaged disk) is ignored and replaced,
 never loaded. Entries are written to a temporary name and renamed into
@@ -44,12 +48,17 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import os
 import threading
 from pathlib import Path
 
 __all__ = ["set_dir", "source_digest", "stored"]
 
 _DIR: Path | None = None
+
+#: entries the store folder keeps, the most recently used (the rigid loop's
+#: stability kernel is ~0.6 MB, a generic loop's a few MB)
+MAX_ENTRIES = 64
 
 
 def set_dir(folder: str | Path | None) -> None:
@@ -120,6 +129,21 @@ def _write(path: Path, payload: bytes) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_output(path) as tmp:
         Path(tmp).write_bytes(hashlib.sha256(payload).hexdigest().encode() + b"\n" + payload)
+    _evict(path.parent)
+
+
+def _evict(folder: Path) -> None:
+    """Remove the least recently used entries beyond :data:`MAX_ENTRIES`."""
+
+    def used(p: Path) -> float:
+        try:
+            return p.stat().st_mtime
+        except OSError:  # removed by another run meanwhile
+            return float("inf")
+
+    entries = sorted(folder.glob("kernel-*.xla"), key=used)
+    for p in entries[: max(0, len(entries) - MAX_ENTRIES)]:
+        p.unlink(missing_ok=True)
 
 
 def stored(jitted, args, key: str):
@@ -143,9 +167,15 @@ def stored(jitted, args, key: str):
         payload = _read(path)
         if payload is not None:
             try:
-                return serialize_executable.deserialize_and_load(*pickle.loads(payload))
+                loaded = serialize_executable.deserialize_and_load(*pickle.loads(payload))
             except Exception:  # an entry this JAX cannot load: compile and store it again
                 pass
+            else:
+                try:
+                    os.utime(path)  # recently used: kept by _evict
+                except OSError:
+                    pass
+                return loaded
         _count_cache_hits()
         hits = getattr(_HITS, "n", 0)
         compiled = jitted.trace(*specs).lower().compile()
