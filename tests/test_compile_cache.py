@@ -208,6 +208,6 @@ def test_the_store_keeps_its_most_recently_used_entries(tmp_path, monkeypatch):
     os.utime(tmp_path / a, (1000, 1000))  # a older than b
     os.utime(tmp_path / b, (2000, 2000))
     assert store("a") == {a, b}  # loaded (not written): a is now the most recent
-    assert (tmp_path / a).stat().st_mtime > 2000
+    assert (tmp_path / a).stat().st_atime > 2000 and (tmp_path / a).stat().st_mtime == 1000
     (c,) = store("c") - {a, b}
     assert {p.name for p in tmp_path.iterdir()} == {a, c}  # b, the least recently used, went

@@ -33,7 +33,8 @@ found``; ``tests/test_compile_cache.py``). Such a kernel keeps JAX's cache
 speed; deleting the cache folder empties both, and the next run stores it.
 
 The folder keeps the :data:`MAX_ENTRIES` most recently used entries (a load
-touches its entry; a write removes the least recently used beyond that), so
+sets its entry's access time; a write removes the least recently used beyond
+that), so
 that years of sweep shapes and upgrades do not fill the disk.
 
 An entry is ``sha256(payload) hex + newline + payload``; one whose digest
@@ -50,6 +51,7 @@ import functools
 import hashlib
 import os
 import threading
+import time
 from pathlib import Path
 
 __all__ = ["set_dir", "source_digest", "stored"]
@@ -137,9 +139,10 @@ def _evict(folder: Path) -> None:
 
     def used(p: Path) -> float:
         try:
-            return p.stat().st_mtime
+            st = p.stat()
         except OSError:  # removed by another run meanwhile
             return float("inf")
+        return max(st.st_atime, st.st_mtime)
 
     entries = sorted(folder.glob("kernel-*.xla"), key=used)
     for p in entries[: max(0, len(entries) - MAX_ENTRIES)]:
@@ -171,8 +174,8 @@ def stored(jitted, args, key: str):
             except Exception:  # an entry this JAX cannot load: compile and store it again
                 pass
             else:
-                try:
-                    os.utime(path)  # recently used: kept by _evict
+                try:  # recently used: its access time (its modification time stays the write's)
+                    os.utime(path, ns=(time.time_ns(), path.stat().st_mtime_ns))
                 except OSError:
                     pass
                 return loaded
