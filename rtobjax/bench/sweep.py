@@ -234,10 +234,8 @@ def run(quick: bool = False) -> str:
         sp.write_text(st_text.replace('metrics = ["stability"]', 'metrics = ["stability"]\ncompression = "bools"'))
         bo_res = _cli_sweep(sp, Path(d) / "bools.h5", Path(d) / "stability" / "cache")
         g_cold, g_warm = _cold_warm(GENERIC_SWEEP, Path(d) / "generic")
-    joint = parse_sweep(JOINT_SWEEP.read_text(), source=str(JOINT_SWEEP))
-    if quick:
-        joint = None
-    else:
+    joint = None if quick else parse_sweep(JOINT_SWEEP.read_text(), source=str(JOINT_SWEEP))
+    if joint is not None:
         with tempfile.TemporaryDirectory(dir=os.environ.get("RTOBJAX_BENCH_DIR")) as d:
             j_res = _cli_sweep(Path(JOINT_SWEEP), Path(d) / "joint.h5", Path(d) / "cache")  # empty cache
             j_checked, j_bad, j_marg = _joint_check(joint, Path(d) / "joint.h5")

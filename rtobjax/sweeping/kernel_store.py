@@ -34,8 +34,7 @@ speed; deleting the cache folder empties both, and the next run stores it.
 
 The folder keeps the :data:`MAX_ENTRIES` most recently used entries (a load
 sets its entry's access time; a write removes the least recently used beyond
-that), so
-that years of sweep shapes and upgrades do not fill the disk.
+that), so that years of sweep shapes and upgrades do not fill the disk.
 
 An entry is ``sha256(payload) hex + newline + payload``; one whose digest
 does not match (a partial write, a damaged disk) is ignored and replaced,

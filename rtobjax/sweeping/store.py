@@ -22,9 +22,9 @@ A process killed at any instant leaves every chunk whose done byte is set
 fully written (the page cache outlives the process); ``--resume``, ``info``
 and ``merge`` verify each done chunk's CRC, and ``--resume`` recomputes those
 that fail (a short write, a disk that filled, a page a power loss took)
-with the others that are not done. A fresh run also streams each chunk into a temporary HDF5
-file inside the journal folder (its compression overlaps the next chunk's
-computation); a resumed run discards that file and rebuilds the atlas from
+with the others that are not done. A fresh run also streams each chunk into
+a temporary HDF5 file inside the journal folder (its compression overlaps the
+next chunk's computation); a resumed run discards that file and rebuilds the atlas from
 the journal. If the disk fills while the atlas streams, the stream is
 abandoned (one warning line) and the run goes on into its journal, which was
 allocated up front; the atlas is then rebuilt from the journal at the end.
@@ -967,9 +967,10 @@ def run_sweep(
             attrs = {"write_seconds": 0.0, "loop_seconds": time.perf_counter() - t_loop}
             if t_first is not None:
                 attrs["first_chunk_seconds"], attrs["first_chunk_points"], attrs["first_chunk_done_at"] = t_first
-            if not streamed or not stream.finish(spec, out, attrs):
-                streamed = False
+            if streamed and not stream.finish(spec, out, attrs):
+                streamed = False  # abandoned (a full disk): the atlas comes from the journal
                 journal.flush()
+            if not streamed:
                 write_atlas_from_journal(spec, layout, journal, kinds, out)
         ok = True
     except BaseException:
@@ -988,7 +989,7 @@ def run_sweep(
             os.close(lock_fd)
         raise
     finally:
-        hdf.__exit__(*((None, None, None) if ok else ()))
+        hdf.release(failed=not ok)
     journal.close(flush=not streamed)
     if finalize:
         _discard(part, lock_fd)
@@ -1028,15 +1029,19 @@ class _HDF5Errors:
         return self
 
     def __exit__(self, *exc):
+        self.release(failed=exc[0] is not None)
+
+    def release(self, failed: bool = True) -> None:
+        """Restore the hooks. ``failed``: the run raised, so h5py objects may
+        be left in reference cycles (an error's frames): they are collected
+        now, quietly (freed during interpreter shutdown they crash it). A run
+        that succeeded closed its files itself and skips the full collection
+        (~0.35 s with JAX's objects alive)."""
         import gc
         import sys
 
         if self._hooks is not None:
-            # h5py objects left in reference cycles (an error's frames) must go
-            # now, quietly: freed during interpreter shutdown they crash it. A
-            # run that succeeded closed its files itself and skips the full
-            # collection (~0.35 s with JAX's objects alive)
-            if not exc or exc[0] is not None or self.errors:
+            if failed or self.errors:
                 gc.collect()
             for e in self.errors:
                 _forget(e)
