@@ -22,19 +22,29 @@ coefficients that are zero up to rounding are dropped: a coefficient is
 dropped when it is below ``ZERO_RTOL = 1e-10`` of the largest coefficient
 after scaling ``s`` by the poles' geometric-mean modulus (a zero that far out
 is at infinity to working precision).
+
+Sparsity: the determinants behind ``c``, ``q`` and the numerators read the
+loop's static pattern of structural non-zeros
+(:func:`rtobjax.loops.base.structure`) and are expanded over it where that
+is cheap (:mod:`rtobjax.numerics.minors`). A loop whose state space uses
+non-analytic operations (``max``, ``abs``, a ``where`` on a traced value)
+gets its pattern checked at each point (:func:`off_structure`); a point
+where it fails is reported invalid, never computed with a wrong pattern.
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from rtobjax.errors import InputError
-from rtobjax.loops.base import Loop, state_space
+from rtobjax.loops.base import Loop, state_space, structure
 from rtobjax.numerics.polynomial import charpoly, routh, ss_numerator
 from rtobjax.numerics.polyroots import max_stable_gain, roots
-from rtobjax.numerics.roots import pow2_below_inverse
+from rtobjax.numerics.roots import pow2_below_inverse, quartic_dominant
 
 __all__ = [
     "char_poly",
@@ -122,9 +132,37 @@ def gain_polys_raw(loop: Loop, p, closed_form: bool = True):
         A0 = state_space(loop, _with_gain(loop, p, jnp.zeros_like(k)))[0]
         A1 = state_space(loop, _with_gain(loop, p, jnp.ones_like(k)))[0]
         u, v = _rank_one(A1 - A0)
-        P = charpoly(A0)
-        Q = -ss_numerator(A0, u, v)
+        st = structure(loop)
+        P = charpoly(A0, pattern=st.A0)
+        Q = -ss_numerator(A0, u, v, pattern=(st.A0, st.dA.any(1), st.dA.any(0), False))
     return P, Q
+
+
+#: ``A(1) - A(0)`` off the gain's pattern is rounding below this, relative to
+#: the entries: XLA may round the same expression differently at the two gains
+OFF_RTOL = 1e-12
+
+
+def off_structure(loop: Loop, p):
+    """True where the loop's closed-loop matrices at this point have a
+    non-zero entry outside :func:`~rtobjax.loops.base.structure` where the
+    sparse determinants read them (the point is then flagged invalid):
+    ``A`` at the gain 0 and at the point's gain, ``b`` and the first output's
+    row of ``C`` and ``d`` must be exactly 0 outside their patterns, and
+    ``A(1) - A(0)`` (the gain's rank-one factor) within ``OFF_RTOL`` of
+    ``|A(0)| + |A(1)|`` outside the gain's pattern."""
+    st = structure(loop)
+    k = getattr(p, loop.gain)
+    A0 = state_space(loop, _with_gain(loop, p, jnp.zeros_like(k)))[0]
+    A1 = state_space(loop, _with_gain(loop, p, jnp.ones_like(k)))[0]
+    A, b, C, d = state_space(loop, p)
+    dA = jnp.abs(A1 - A0) - OFF_RTOL * (jnp.abs(A0) + jnp.abs(A1))
+    pairs = [(A0, st.A0), (A, st.A), (b, st.b), (C[0], st.C[0]), (d[0], st.d[0])]
+    # elementwise ors: one XLA fusion (a reduction over a stack of them is a
+    # concatenation the CPU backend materialises first)
+    off = [x.reshape(-1)[i] != 0 for x, pat in pairs for i in np.flatnonzero(~np.reshape(pat, -1))]
+    off += [dA.reshape(-1)[i] > 0 for i in np.flatnonzero(~np.reshape(st.dA, -1))]
+    return functools.reduce(jnp.logical_or, off, jnp.array(False))
 
 
 def check_affine(loop: Loop, samples: int = 4, rtol: float = 1e-8) -> None:
@@ -156,7 +194,8 @@ def output_numerators(loop: Loop, p, c, rows=(0, 1), closed_form: bool = True) -
         N = fast(p)
         return [N[i] / c[0] for i in rows]
     A, b, C, d = state_space(loop, p)
-    return [ss_numerator(A, b, C[i], d[i]) for i in rows]
+    st = structure(loop)
+    return [ss_numerator(A, b, C[i], d[i], pattern=(st.A, st.b, st.C[i], st.d[i])) for i in rows]
 
 
 def _zeros_lhp(num, c):
@@ -190,6 +229,11 @@ def analyze_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.ndar
     never an exception."""
     valid = loop.valid(p)
     q = jax.tree.map(lambda v: jnp.where(valid, v, 1.0), p)  # keep the numerics finite
+    if not (closed_form and loop.char_poly is not None and loop.fast_path("numerators") is not None):
+        # a determinant below expands the state space by its static pattern,
+        # checked per point unless the loop's entries are analytic
+        if not structure(loop).analytic:
+            valid = valid & ~off_structure(loop, q)
     P0, Q = gain_polys_raw(loop, q, closed_form)
     if closed_form and loop.char_poly is not None:
         c = char_poly(loop, q, closed_form)
@@ -198,9 +242,16 @@ def analyze_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.ndar
         # (no third reduction of A); P unrounded here, see gain_polys
         c = P0 + getattr(q, loop.gain) * Q
     r = routh(c)
-    re, im = roots(c)
-    mag = jnp.sqrt(re * re + im * im)
-    zeta = jnp.min(jnp.where(mag > 0, -re / jnp.where(mag > 0, mag, 1.0), -jnp.sign(re)))
+    if c.shape[-1] == 5:
+        # a quartic (c[0] > 0: monic, or the loop's positive multiple) splits
+        # into two quadratics in closed form, polished by Newton steps
+        # (rtobjax.numerics.roots): ~10x cheaper than the Aberth iteration
+        abscissa, zeta, wn = quartic_dominant(*c, iters=3)
+    else:
+        re, im = roots(c)
+        mag = jnp.sqrt(re * re + im * im)
+        zeta = jnp.min(jnp.where(mag > 0, -re / jnp.where(mag > 0, mag, 1.0), -jnp.sign(re)))
+        abscissa, wn = re[0], mag[0]
     P = structural_zeros(P0, Q, getattr(q, loop.gain))
     limits = max_stable_gain(P, Q)
     (num,) = output_numerators(loop, q, c, (0,), closed_form)
@@ -209,9 +260,9 @@ def analyze_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.ndar
     nan = jnp.nan
     out = {
         "stable": r.stable & valid,
-        "spectral_abscissa": jnp.where(valid, re[0], nan),
+        "spectral_abscissa": jnp.where(valid, abscissa, nan),
         "damping_ratio": jnp.where(valid, zeta, nan),
-        "natural_frequency": jnp.where(valid, mag[0], nan),
+        "natural_frequency": jnp.where(valid, wn, nan),
         "marginal": r.marginal & valid,
         "max_stable_K_p": jnp.where(valid, limits.sup_stable, nan),
         "first_unstable_K_p": jnp.where(valid, limits.first_unstable, nan),

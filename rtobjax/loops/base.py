@@ -29,6 +29,7 @@ its functions must be pure jnp, written for one point.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 from collections import namedtuple
@@ -36,12 +37,13 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from rtobjax.errors import InputError
 
-__all__ = ["Field", "Loop", "ClosedLoop", "closed_loop", "BOUNDS"]
+__all__ = ["Field", "Loop", "ClosedLoop", "Structure", "closed_loop", "structure", "BOUNDS"]
 
 #: allowed field bounds and their test
 BOUNDS: dict[str, Callable[[Any], Any]] = {
@@ -305,10 +307,14 @@ def closed_loop(loop: Loop, p) -> ClosedLoop:
     m = len(idx)
     n_p, n_c = Ap.shape[0], Ac.shape[0]
     Dm, Dr = Dc[:, :m], Dc[:, m]
-    A = jnp.block([[Ap + jnp.outer(Bp, Dm[0] @ Cm), jnp.outer(Bp, Cc[0])], [Bc[:, :m] @ Cm, Ac]])
+    # products as broadcast sums, not matrix products: under vmap those become
+    # batched dots, which XLA's CPU backend runs far slower than elementwise code
+    DmCm = (Dm[:, :, None] * Cm[None, :, :]).sum(1)
+    BcCm = (Bc[:, :m, None] * Cm[None, :, :]).sum(1)
+    A = jnp.block([[Ap + Bp[:, None] * DmCm[0][None, :], Bp[:, None] * Cc[0][None, :]], [BcCm, Ac]])
     b = jnp.concatenate([Bp * Dr[0], Bc[:, m]])
     C = jnp.concatenate(
-        [jnp.concatenate([Cp, jnp.zeros((Cp.shape[0], n_c), Cp.dtype)], axis=1), jnp.concatenate([Dm @ Cm, Cc], axis=1)]
+        [jnp.concatenate([Cp, jnp.zeros((Cp.shape[0], n_c), Cp.dtype)], axis=1), jnp.concatenate([DmCm, Cc], axis=1)]
     )
     d = jnp.concatenate([jnp.zeros((Cp.shape[0],), Cp.dtype), Dr])
     del n_p
@@ -321,6 +327,120 @@ def state_space(loop: Loop, p):
     cl = closed_loop(loop, p)
     rows = jnp.asarray([loop.signals.index(o) for o in loop.outputs])
     return cl.A, cl.b, cl.C[rows], cl.d[rows]
+
+
+class Structure(NamedTuple):
+    """Static 0/1 patterns (numpy bool) of a loop's structurally non-zero
+    closed-loop entries: ``A0`` (n, n) the state matrix at gain 0, ``dA``
+    (n, n) its change with the gain (rank one for every loop whose
+    ``max_stable_K_p`` exists), ``b`` (n,), ``C`` (len(outputs), n) and
+    ``d`` (len(outputs),) with the rows of :func:`state_space`."""
+
+    A0: np.ndarray
+    dA: np.ndarray
+    b: np.ndarray
+    C: np.ndarray
+    d: np.ndarray
+    #: True when the state space is built from analytic operations only (see
+    #: :func:`structure`): the patterns then hold at every point with
+    #: probability one, and no per-point check is needed
+    analytic: bool = False
+
+    @property
+    def A(self) -> np.ndarray:
+        """The pattern of the state matrix at any gain."""
+        return self.A0 | self.dA
+
+
+def _random_point(loop: Loop, rng):
+    # every field drawn on its own (a following field too), within its bound:
+    # positive around its default (1 where that is 0), the sign kept for "real"
+    vals = {}
+    for f in loop.fields:
+        base = f.default if f.follows is None else None
+        scale = abs(base) if base else 1.0
+        sign = -1.0 if (f.bound == "real" and base is not None and base < 0) else 1.0
+        vals[f.name] = sign * scale * 10 ** rng.uniform(-0.5, 0.5)
+    return vals
+
+
+@functools.lru_cache(maxsize=64)
+def structure(loop: Loop) -> Structure:
+    """The loop's :class:`Structure`, from its state space at three random
+    points (fields drawn independently around their defaults; the gain at 0
+    and at two values). An entry zero at all of them is taken as zero
+    identically: the entries are analytic in the fields (products, sums and
+    quotients of them), and an analytic function that vanishes at a random
+    point is zero with probability one. Callers that rely on a pattern check
+    it per point (:func:`rtobjax.numerics.minors.outside_pattern`) and flag
+    a point where it fails. Cached per loop."""
+    rng = np.random.default_rng(20261225)
+    A0 = dA = b = C = d = False
+    with jax.ensure_compile_time_eval():
+        for _ in range(3):
+            vals = _random_point(loop, rng)
+            k = vals[loop.gain]
+            ss0 = [np.asarray(x) for x in state_space(loop, loop.params(**{**vals, loop.gain: 0.0}))]
+            ss1 = [np.asarray(x) for x in state_space(loop, loop.params(**vals))]
+            A0 = A0 | (ss0[0] != 0)
+            dA = dA | ((ss1[0] - ss0[0]) / k != 0)
+            b = b | (ss0[1] != 0) | (ss1[1] != 0)
+            C = C | (ss0[2] != 0) | (ss1[2] != 0)
+            d = d | (ss0[3] != 0) | (ss1[3] != 0)
+    jaxpr = jax.make_jaxpr(lambda q: state_space(loop, q))(loop.params())
+    return Structure(*(np.asarray(x, bool) for x in (A0, dA, b, C, d)), analytic=_analytic(jaxpr.jaxpr))
+
+
+#: primitives whose outputs are analytic in their inputs (where finite), or
+#: that only move values; anything else (max, abs, select on a traced
+#: predicate, comparisons, loops, ...) can make an entry vanish on an open set
+_ANALYTIC = frozenset(
+    "add sub mul div neg integer_pow pow exp exp2 log log1p expm1 sqrt rsqrt cbrt square sin cos tan tanh "
+    "logistic sinh cosh asinh atan2 dot_general reduce_sum transpose broadcast_in_dim reshape squeeze "
+    "expand_dims concatenate stack slice pad rev convert_element_type copy copy_p iota stop_gradient".split()
+)
+#: allowed when the operands named by position are constants (static indices or predicates)
+_CONST_OPERANDS = {"gather": (1,), "dynamic_slice": None, "dynamic_update_slice": None, "select_n": (0,)}
+
+
+def _analytic(jaxpr, const_in=None) -> bool:
+    """Whether every operation of ``jaxpr`` (sub-jaxprs included) is analytic
+    in the traced inputs: :data:`_ANALYTIC`, or an indexing/select whose
+    indices or predicate derive from constants only."""
+    from jax.extend import core
+
+    const = set(jaxpr.constvars)
+    if const_in is not None:
+        const |= {v for v, c in zip(jaxpr.invars, const_in, strict=True) if c}
+
+    def is_const(v):
+        return isinstance(v, core.Literal) or v in const
+
+    for eqn in jaxpr.eqns:
+        name = eqn.primitive.name
+        if all(is_const(v) for v in eqn.invars):  # computed from constants only
+            const.update(eqn.outvars)
+            continue
+        subs = [v for v in eqn.params.values() if isinstance(v, (core.Jaxpr, core.ClosedJaxpr))]
+        if subs:
+            if name not in ("pjit", "jit", "closed_call", "core_call", "custom_jvp_call", "custom_vjp_call", "remat"):
+                return False
+            for sub in subs:
+                inner = sub.jaxpr if isinstance(sub, core.ClosedJaxpr) else sub
+                if len(inner.invars) == len(eqn.invars):
+                    ok = _analytic(inner, [is_const(v) for v in eqn.invars])
+                else:
+                    ok = _analytic(inner)
+                if not ok:
+                    return False
+        elif name in _CONST_OPERANDS:
+            pos = _CONST_OPERANDS[name]
+            operands = eqn.invars[1:] if pos is None else [eqn.invars[i] for i in pos]
+            if not all(is_const(v) for v in operands):
+                return False
+        elif name not in _ANALYTIC:
+            return False
+    return True
 
 
 def check_shapes(loop: Loop) -> None:

@@ -18,10 +18,12 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .bits import exponent as _exponent
 from .bits import pow2 as _pow2
 from .fusion import fused
+from .minors import det_poly, expansion_cost
 
 __all__ = ["MARGINAL_RTOL", "Routh", "charpoly", "polyval_jw", "routh", "routh_stable", "ss_numerator"]
 
@@ -367,7 +369,23 @@ def _hessenberg_det(h, lead):
     return jnp.stack(p[n])
 
 
-def charpoly(A, sweeps: int = 4):
+#: a sparse determinant of an (m, m) pencil is expanded
+#: (:mod:`rtobjax.numerics.minors`) when the expansion costs at most
+#: ``EXPAND_CUBE * m^3`` multiply-adds (balancing and the Householder
+#: reduction cost ~4 m^3 flops, square roots and divisions among them;
+#: measured in BENCHMARKS.md, the generic path's sparse determinants)
+EXPAND_CUBE = 1.0
+
+
+def _expand(pattern, lead) -> bool:
+    """Whether to expand the determinant with this static pattern (None: no)."""
+    if pattern is None:
+        return False
+    m = len(lead)
+    return expansion_cost(np.asarray(pattern, bool), lead) <= EXPAND_CUBE * m**3
+
+
+def charpoly(A, sweeps: int = 4, pattern=None):
     """Coefficients ``(n+1,)`` (descending, ``c[0] = 1``) of ``det(sI - A)``
     for real ``A`` (n, n), n >= 1: :func:`_balance` (``sweeps`` sweeps),
     Householder reduction to upper Hessenberg form, then the La Budde / Hyman
@@ -389,12 +407,22 @@ def charpoly(A, sweeps: int = 4):
     Speed: up to ``SCALAR_MAX`` the reduction runs on scalars (elementwise
     over a vmapped batch), above it in whole-matrix operations; for large
     batches call it in cache-sized blocks (e.g.
-    ``jax.lax.map(charpoly, A, batch_size=4096)``)."""
+    ``jax.lax.map(charpoly, A, batch_size=4096)``).
+
+    ``pattern``: optional static (n, n) 0/1 array of ``A``'s structurally
+    non-zero entries (:func:`rtobjax.loops.base.structure`). Where its
+    Laplace expansion is cheap (:data:`EXPAND_CUBE`) the determinant is
+    expanded instead (:func:`rtobjax.numerics.minors.det_poly`: no balancing
+    needed, error within a few ulps of the sum of each coefficient's terms);
+    entries outside the pattern are never read."""
     A = _float(A)
-    return _hessenberg_det(_reduced(A, sweeps), (1,) * A.shape[-1])
+    n = A.shape[-1]
+    if _expand(pattern, (1,) * n):
+        return det_poly(_entries(A), (1,) * n, pattern)
+    return _hessenberg_det(_reduced(A, sweeps), (1,) * n)
 
 
-def ss_numerator(A, b, c, d=0.0, sweeps: int = 4):
+def ss_numerator(A, b, c, d=0.0, sweeps: int = 4, pattern=None):
     """Numerator ``N`` ((n+1,), descending, degree <= n, so ``N[0] = d``) of
     ``c (sI - A)^-1 b + d = N(s) / charpoly(A)(s)`` for ``A`` (n, n),
     ``b`` (n,), ``c`` (n,), scalar ``d``: ``N = d det(sI - A) + c adj(sI - A) b``.
@@ -410,13 +438,23 @@ def ss_numerator(A, b, c, d=0.0, sweeps: int = 4):
     rank-one identity ``det(sI - A + t b c) - det(sI - A)``, or scipy's
     ``ss2tf``, its t = 1 case), so there is no cancellation to tune.
     Measured on the force loop of :func:`charpoly`: every coefficient within
-    4e-11 of the exact one relative to itself (``ss2tf``: 1e-7)."""
+    4e-11 of the exact one relative to itself (``ss2tf``: 1e-7).
+
+    ``pattern``: optional static 0/1 patterns ``(A, b, c, d)`` of the
+    structurally non-zero entries; the bordered determinant is then expanded
+    where that is cheap, as in :func:`charpoly`."""
     A = _float(A)
     dt = A.dtype
     b, c, d = jnp.asarray(b, dt), jnp.asarray(c, dt), jnp.asarray(d, dt)
     n = A.shape[-1]
     K = jnp.concatenate([jnp.concatenate([-d[None], c])[None, :], jnp.concatenate([-b[:, None], A], axis=1)])
-    return _hessenberg_det(_reduced(K, sweeps), (0,) + (1,) * n)[1:]
+    lead = (0,) + (1,) * n
+    if pattern is not None:
+        pA, pb, pc, pd = (np.asarray(x, bool) for x in pattern)
+        pK = np.block([[np.reshape(pd, (1, 1)), pc[None, :]], [pb[:, None], pA]])
+        if _expand(pK, lead):
+            return det_poly(_entries(K), lead, pK)[1:]
+    return _hessenberg_det(_reduced(K, sweeps), lead)[1:]
 
 
 def polyval_jw(c, w):

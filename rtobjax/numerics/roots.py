@@ -59,6 +59,7 @@ __all__ = [
     "pow2",
     "pow2_below_inverse",
     "quadratic_roots",
+    "quartic_dominant",
     "quartic_factors",
     "quartic_roots",
 ]
@@ -556,3 +557,28 @@ def quartic_roots(a4, a3, a2, a1, a0, iters: int = 3):
     z = jnp.stack([re1 + 1j * im1, re2 + 1j * im2, re3 + 1j * im3, re4 + 1j * im4])
     key = jnp.lexsort((jnp.imag(z), -jnp.real(z)))
     return z[key]
+
+
+def quartic_dominant(a4, a3, a2, a1, a0, iters: int = 3):
+    """``(spectral_abscissa, damping_ratio, natural_frequency)`` of a real
+    quartic's roots, from its two quadratic factors
+    (:func:`quartic_factors`): the largest real part, the least damping
+    ``-Re z / |z|`` over the roots (``-sign(Re z)`` for ``z = 0``), and the
+    modulus of the root with the largest real part. A complex pair shares
+    its modulus ``sqrt(be)`` and damping ``-re / sqrt(be)``; a real root has
+    modulus ``|re|`` and damping ``-sign(re)`` (what ``-re / |re|`` rounds
+    to): one square root and one division per factor."""
+    f = quartic_factors(a4, a3, a2, a1, a0, iters=iters)
+    best_re, zeta, wn = -jnp.inf, jnp.inf, jnp.nan
+    for al, be in ((f.al1, f.be1), (f.al2, f.be2)):
+        re1, im1, re2, _ = quadratic_roots(al, be)
+        cplx = im1 != 0
+        m_c = jnp.sqrt(jnp.abs(be))
+        z_c = jnp.where(m_c > 0, -re1 / jnp.where(m_c > 0, m_c, 1.0), 0.0)
+        for re in (re1, re2):
+            mod = jnp.where(cplx, m_c, jnp.abs(re))
+            z = jnp.where(cplx, z_c, -jnp.sign(re))
+            zeta = jnp.minimum(zeta, z)
+            wn = jnp.where(re > best_re, mod, wn)
+            best_re = jnp.maximum(best_re, re)
+    return best_re, zeta, wn

@@ -55,7 +55,12 @@ from rtobjax.loops.rigid.model import CharPoly, char_poly, char_poly_kp, char_po
 from rtobjax.loops.rigid.params import FIELDS, NONNEGATIVE_FIELDS, POSITIVE_FIELDS, Params, validate
 from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, blocked, flat_params, is_traced, one_block, vmap_points
 from rtobjax.numerics.fusion import fused
-from rtobjax.numerics.roots import cubic_real_roots, pow2_below_inverse, quadratic_roots, quartic_factors, quartic_roots
+from rtobjax.numerics.roots import (
+    cubic_real_roots,
+    pow2_below_inverse,
+    quartic_dominant,
+    quartic_roots,
+)
 
 __all__ = [
     "MARGINAL_RTOL",
@@ -323,23 +328,7 @@ def analyze_point(p: Params) -> dict[str, jnp.ndarray]:
     f1, c1, stable, paper, _ = routh(c)
     P, Q = char_poly_kp(p)
     gains = gain_limits(p)
-    f = quartic_factors(*c, iters=3)
-    # per factor: spectral abscissa, min damping, modulus of the dominant root
-    best_re, zeta, wn = -jnp.inf, jnp.inf, jnp.nan
-    for al, be in ((f.al1, f.be1), (f.al2, f.be2)):
-        re1, im1, re2, _ = quadratic_roots(al, be)
-        # a complex pair shares its modulus sqrt(be) and damping -re/sqrt(be);
-        # a real root has modulus |re| and damping -sign(re) (exactly what
-        # -re/|re| rounds to): one square root and one division per factor
-        cplx = im1 != 0
-        m_c = jnp.sqrt(jnp.abs(be))
-        z_c = jnp.where(m_c > 0, -re1 / jnp.where(m_c > 0, m_c, 1.0), 0.0)
-        for re in (re1, re2):
-            mod = jnp.where(cplx, m_c, jnp.abs(re))
-            z = jnp.where(cplx, z_c, -jnp.sign(re))
-            zeta = jnp.minimum(zeta, z)
-            wn = jnp.where(re > best_re, mod, wn)
-            best_re = jnp.maximum(best_re, re)
+    best_re, zeta, wn = quartic_dominant(*c, iters=3)
     nan = jnp.nan
     out = {
         "f1": f1,
