@@ -42,7 +42,7 @@ import numpy as np
 
 from rtobjax.errors import InputError
 from rtobjax.loops.base import Loop, state_space, structure
-from rtobjax.numerics.polynomial import charpoly, routh, ss_numerator
+from rtobjax.numerics.polynomial import charpoly, routh, routh_stable, ss_numerator
 from rtobjax.numerics.polyroots import max_stable_gain, roots
 from rtobjax.numerics.roots import pow2_below_inverse, quartic_dominant
 
@@ -214,7 +214,8 @@ def _zeros_lhp(num, c):
         sub = num[j:]
         sgn = jnp.sign(sub[0])
         # one zero -b/a: in the open left half plane iff a, b share their sign
-        st = (sub[0] * sub[1] > 0) if n - j == 1 else routh(sub * sgn).stable
+        # the verdict alone (routh's, bit for bit) without routh's marginal band
+        st = (sub[0] * sub[1] > 0) if n - j == 1 else routh_stable(sub * sgn)
         ok = jnp.where(lead == j, st, ok)
     # a numerator with only a constant left has no finite zeros
     return jnp.where(lead == n, jnp.abs(num[n]) > 0, ok)
