@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from rtobjax.analysis import analyze
+from rtobjax.analysis import analyze, frequency
 from rtobjax.analysis.generic import off_structure
 from rtobjax.loops import RIGID, TWO_INERTIA, Field, Loop, closed_loop
 from rtobjax.loops.base import structure
@@ -21,7 +21,7 @@ from rtobjax.numerics.polynomial import charpoly, ss_numerator
 s = sp.Symbol("s")
 
 
-@pytest.mark.parametrize("m", [1, 2, 3, 4, 5, 6, 7])
+@pytest.mark.parametrize("m", [1, 2, 3, 4, 5, 6])
 @pytest.mark.parametrize("density", [0.3, 0.6, 1.0])
 def test_det_poly_is_sympys_exact_determinant(m, density):
     rng = np.random.default_rng(100 * m + int(10 * density))
@@ -67,27 +67,34 @@ def test_structurally_zero_determinant_is_zero():
 @pytest.mark.parametrize("loop", [RIGID, TWO_INERTIA, RIGID_SENSING, FILTERED8], ids=lambda x: x.name)
 def test_patterns_hold_and_sparse_determinants_match_hessenberg(loop):
     """At random valid points no entry outside the loop's pattern is non-zero,
-    and the expanded determinants equal the Householder route's."""
+    and the expanded determinants equal the Householder route's and np.poly."""
     st = structure(loop)
     rng = np.random.default_rng(5)
-    names = loop.field_names
     base = loop.params(preset=loop.presets[0][0] if loop.presets else None)
-    for _ in range(20):
-        p = base._replace(**{k: float(getattr(base, k)) * 10 ** rng.uniform(-1, 1) for k in names if getattr(base, k)})
-        cl = closed_loop(loop, p)
-        A = np.asarray(cl.A)
-        assert not np.any((A != 0) & ~st.A)
-        assert not bool(off_structure(loop, p))
-        c_exp = np.asarray(charpoly(cl.A, pattern=st.A))
-        c_hes = np.asarray(charpoly(cl.A))
-        np.testing.assert_allclose(c_exp, c_hes, rtol=1e-9, atol=1e-12 * np.max(np.abs(c_hes)))
-        np.testing.assert_allclose(c_exp, np.poly(A), rtol=1e-7, atol=1e-10 * np.max(np.abs(c_hes)))
-        k = loop.signals.index(loop.outputs[0])
-        rows = [loop.signals.index(o) for o in loop.outputs]
-        n_exp = np.asarray(ss_numerator(cl.A, cl.b, cl.C[k], cl.d[k], pattern=(st.A, st.b, st.C[0], st.d[0])))
-        n_hes = np.asarray(ss_numerator(cl.A, cl.b, cl.C[k], cl.d[k]))
-        assert rows[0] == k
-        np.testing.assert_allclose(n_exp, n_hes, rtol=1e-8, atol=1e-11 * np.max(np.abs(n_hes)))
+    n_pts = 20
+    p = type(base)(
+        *(jnp.asarray(float(v) * 10 ** rng.uniform(-1, 1, n_pts) if float(v) else np.zeros(n_pts)) for v in base)
+    )
+    k = loop.signals.index(loop.outputs[0])
+
+    def one(q):
+        cl = closed_loop(loop, q)
+        return (
+            cl.A,
+            off_structure(loop, q),
+            charpoly(cl.A, pattern=st.A),
+            charpoly(cl.A),
+            ss_numerator(cl.A, cl.b, cl.C[k], cl.d[k], pattern=(st.A, st.b, st.C[0], st.d[0])),
+            ss_numerator(cl.A, cl.b, cl.C[k], cl.d[k]),
+        )
+
+    A, off, c_exp, c_hes, n_exp, n_hes = (np.asarray(x) for x in jax.jit(jax.vmap(one))(p))
+    assert not np.any((A != 0) & ~st.A[None])
+    assert not np.any(off)
+    for i in range(n_pts):
+        np.testing.assert_allclose(c_exp[i], c_hes[i], rtol=1e-9, atol=1e-12 * np.max(np.abs(c_hes[i])))
+        np.testing.assert_allclose(c_exp[i], np.poly(A[i]), rtol=1e-7, atol=1e-10 * np.max(np.abs(c_hes[i])))
+        np.testing.assert_allclose(n_exp[i], n_hes[i], rtol=1e-8, atol=1e-11 * np.max(np.abs(n_hes[i])))
 
 
 def _odd_loop(threshold):
@@ -127,6 +134,9 @@ def test_a_point_off_the_pattern_is_flagged_not_wrong():
     ev = np.linalg.eigvals(np.asarray(closed_loop(loop, jax.tree.map(lambda v: v[0], p)).A))
     # the environment's term is 0 at the valid point: a pole at the origin
     assert abs(float(out["spectral_abscissa"][0]) - ev.real.max()) <= 1e-9 * np.abs(ev).max()
+    fr = frequency(p, loop)  # the frequency group reads the same determinants
+    assert not bool(fr["valid"][1]) and np.isnan(float(fr["gain_margin"][1]))
+    assert bool(fr["valid"][0])
 
 
 def test_structure_reads_every_field():

@@ -31,7 +31,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from rtobjax.analysis.generic import char_poly, gain_polys_raw, output_numerators, structural_zeros
+from rtobjax.analysis.generic import char_poly, gain_polys_raw, output_numerators, pattern_holds, structural_zeros
 from rtobjax.loops.base import Loop
 from rtobjax.numerics.frequency import measures
 from rtobjax.numerics.polynomial import routh
@@ -69,6 +69,8 @@ def frequency_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.nd
     ``stable`` / ``valid`` flags. See the module docstring."""
     valid = loop.valid(p)
     q = jax.tree.map(lambda v: jnp.where(valid, v, 1.0), p)
+    # the determinants expand the state space over its static pattern
+    valid = valid & pattern_holds(loop, q, closed_form, rows=(0, 1))
     k = getattr(q, loop.gain)
     P0, Q = gain_polys_raw(loop, q, closed_form)
     c = char_poly(loop, q, closed_form) if closed_form and loop.char_poly is not None else P0 + k * Q

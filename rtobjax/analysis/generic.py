@@ -55,6 +55,8 @@ __all__ = [
     "gain_polys",
     "structural_zeros",
     "check_affine",
+    "off_structure",
+    "pattern_holds",
     "ZERO_RTOL",
 ]
 
@@ -143,26 +145,40 @@ def gain_polys_raw(loop: Loop, p, closed_form: bool = True):
 OFF_RTOL = 1e-12
 
 
-def off_structure(loop: Loop, p):
+def off_structure(loop: Loop, p, rows=(0,)):
     """True where the loop's closed-loop matrices at this point have a
     non-zero entry outside :func:`~rtobjax.loops.base.structure` where the
     sparse determinants read them (the point is then flagged invalid):
-    ``A`` at the gain 0 and at the point's gain, ``b`` and the first output's
-    row of ``C`` and ``d`` must be exactly 0 outside their patterns, and
-    ``A(1) - A(0)`` (the gain's rank-one factor) within ``OFF_RTOL`` of
-    ``|A(0)| + |A(1)|`` outside the gain's pattern."""
+    ``A`` at the gain 0 and at the point's gain, ``b`` and the rows ``rows``
+    of ``C`` and ``d`` (indices into the loop's outputs) must be exactly 0
+    outside their patterns, and ``A(1) - A(0)`` (the gain's rank-one factor)
+    within ``OFF_RTOL`` of ``|A(0)| + |A(1)|`` outside the gain's pattern."""
     st = structure(loop)
     k = getattr(p, loop.gain)
     A0 = state_space(loop, _with_gain(loop, p, jnp.zeros_like(k)))[0]
     A1 = state_space(loop, _with_gain(loop, p, jnp.ones_like(k)))[0]
     A, b, C, d = state_space(loop, p)
     dA = jnp.abs(A1 - A0) - OFF_RTOL * (jnp.abs(A0) + jnp.abs(A1))
-    pairs = [(A0, st.A0), (A, st.A), (b, st.b), (C[0], st.C[0]), (d[0], st.d[0])]
+    pairs = [(A0, st.A0), (A, st.A), (b, st.b)] + [(C[i], st.C[i]) for i in rows] + [(d[i], st.d[i]) for i in rows]
     # elementwise ors: one XLA fusion (a reduction over a stack of them is a
     # concatenation the CPU backend materialises first)
     off = [x.reshape(-1)[i] != 0 for x, pat in pairs for i in np.flatnonzero(~np.reshape(pat, -1))]
     off += [dA.reshape(-1)[i] > 0 for i in np.flatnonzero(~np.reshape(st.dA, -1))]
     return functools.reduce(jnp.logical_or, off, jnp.array(False))
+
+
+def pattern_holds(loop: Loop, p, closed_form: bool = True, rows=(0,)):
+    """False where a sparse determinant of :func:`gain_polys_raw` or
+    :func:`output_numerators` (outputs ``rows``) would read this point's
+    state space through a pattern that does not hold there
+    (:func:`off_structure`); True without a check where no determinant reads
+    the state space or the loop's state space is analytic (its pattern then
+    holds everywhere, with probability one)."""
+    if closed_form and loop.char_poly is not None and loop.fast_path("numerators") is not None:
+        return jnp.array(True)
+    if structure(loop).analytic:
+        return jnp.array(True)
+    return ~off_structure(loop, p, rows)
 
 
 def check_affine(loop: Loop, samples: int = 4, rtol: float = 1e-8) -> None:
@@ -230,11 +246,8 @@ def analyze_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.ndar
     never an exception."""
     valid = loop.valid(p)
     q = jax.tree.map(lambda v: jnp.where(valid, v, 1.0), p)  # keep the numerics finite
-    if not (closed_form and loop.char_poly is not None and loop.fast_path("numerators") is not None):
-        # a determinant below expands the state space by its static pattern,
-        # checked per point unless the loop's entries are analytic
-        if not structure(loop).analytic:
-            valid = valid & ~off_structure(loop, q)
+    # the determinants below expand the state space over its static pattern
+    valid = valid & pattern_holds(loop, q, closed_form)
     P0, Q = gain_polys_raw(loop, q, closed_form)
     if closed_form and loop.char_poly is not None:
         c = char_poly(loop, q, closed_form)

@@ -57,25 +57,6 @@ def _inv_pow2(x):
     return jax.lax.bitcast_convert_type(jnp.maximum(2 * bias - e, 1) << mant, x.dtype)
 
 
-@jax.custom_jvp
-def _fused(xs):
-    """``xs`` (a list of float scalars of one dtype) unchanged, computed in a
-    single XLA fusion: XLA CPU has no multi-output loop fusion and would
-    recompute the shared recurrence once per output (measured 2x slower);
-    a variadic ``max`` reduce over two copies of each value is the one CPU
-    kernel with several results, and ``max(x, x) = x`` bitwise. An identity,
-    so its derivative passes tangents through."""
-    low = [jnp.array(-jnp.inf, x.dtype) for x in xs]
-    return jax.lax.reduce(
-        [jnp.stack([x, x]) for x in xs], low, lambda a, b: [jnp.maximum(u, v) for u, v in zip(a, b)], (0,)
-    )
-
-
-@_fused.defjvp
-def _fused_jvp(primals, tangents):
-    return _fused(*primals), tangents[0]
-
-
 def _routh_core(c, s):
     """Normalised Routh first column ``R``, its scales ``S`` (if ``s`` is not
     None) and frame factors ``g`` (``R_i = g_i r_{i,0}``); see :func:`routh`.
@@ -166,7 +147,7 @@ def routh(c, scale=None) -> Routh:
         decided = decided | ~clear_pos
     stable = functools.reduce(jnp.logical_and, [r > 0 for r in R])
     col = [r / gi for r, gi in zip(R[2:], g[2:])]
-    stable, marginal, *col = _fused([stable.astype(c.dtype), marginal.astype(c.dtype), *col])
+    stable, marginal, *col = fused([stable.astype(c.dtype), marginal.astype(c.dtype), *col])
     return Routh(stable > 0, marginal > 0, jnp.stack([c[0], c[1], *col]))
 
 

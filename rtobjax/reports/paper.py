@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
+from rtobjax.atomic import atomic_output
 from rtobjax.errors import InputError
 from rtobjax.reports import performance
 from rtobjax.reports import performance_figures as pf
@@ -306,9 +307,15 @@ def write_guidelines(atlas_paths, out) -> str:
         for a in opened:
             a.close()
     out = Path(out)
-    (out / GUIDELINES_FILES[0]).write_text(md, encoding="utf-8")
-    (out / GUIDELINES_FILES[1]).write_text(js + "\n", encoding="utf-8")
+    _write_whole(out / GUIDELINES_FILES[0], md)
+    _write_whole(out / GUIDELINES_FILES[1], js + "\n")
     return md
+
+
+def _write_whole(path: Path, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` whole or not at all."""
+    with atomic_output(path) as tmp:
+        Path(tmp).write_text(text, encoding="utf-8")
 
 
 def run_paper(
@@ -401,7 +408,7 @@ def run_paper(
     timings["total"] = time.perf_counter() - t_start
     text = _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf, perf)
     rep = out / "REPORT.md"
-    rep.write_text(text)
+    _write_whole(rep, text)
     return rep
 
 

@@ -39,17 +39,22 @@ def default_workers() -> int:
 
 
 def render_one(fn: Callable, args: tuple, stem: Path, pdf: bool = False) -> str:
-    """Draw ``fn(*args)`` and write ``stem.png`` (and ``stem.pdf``); returns
-    the PNG's file name."""
+    """Draw ``fn(*args)`` and write ``stem.png`` (and ``stem.pdf``), each
+    whole or not at all (:func:`rtobjax.atomic.atomic_output`: an
+    interrupted job leaves no truncated figure); returns the PNG's file name."""
+    from rtobjax.atomic import atomic_output
     from rtobjax.reports.plots import save
 
     stem = Path(stem)
     fig = fn(*args)
     if pdf:
-        fig.savefig(str(stem) + ".png", dpi=fig.dpi)
-        save(fig, str(stem) + ".pdf")
+        with atomic_output(str(stem) + ".png") as tmp:
+            fig.savefig(tmp, dpi=fig.dpi)
+        with atomic_output(str(stem) + ".pdf") as tmp:
+            save(fig, tmp)
     else:
-        save(fig, str(stem) + ".png")
+        with atomic_output(str(stem) + ".png") as tmp:
+            save(fig, tmp)
     return stem.name + ".png"
 
 
