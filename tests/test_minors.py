@@ -69,6 +69,7 @@ def test_patterns_hold_and_sparse_determinants_match_hessenberg(loop):
     """At random valid points no entry outside the loop's pattern is non-zero,
     and the expanded determinants equal the Householder route's and np.poly."""
     st = structure(loop)
+    assert st.analytic  # built from arithmetic only: no per-point check needed
     rng = np.random.default_rng(5)
     base = loop.params(preset=loop.presets[0][0] if loop.presets else None)
     n_pts = 20
@@ -125,6 +126,7 @@ def _odd_loop(threshold):
 
 def test_a_point_off_the_pattern_is_flagged_not_wrong():
     loop = _odd_loop(threshold=1e7)
+    assert not structure(loop).analytic  # jnp.maximum: checked per point
     assert not structure(loop).A0[1, 0]  # K_env / J taken as structurally zero
     p = loop.params(K_env=np.array([1e4, 1e9]))
     p = type(p)(*(jnp.broadcast_to(jnp.asarray(v, float), (2,)) for v in p))

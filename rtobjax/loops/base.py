@@ -353,14 +353,17 @@ class Structure(NamedTuple):
 
 
 def _random_point(loop: Loop, rng):
-    # every field drawn on its own (a following field too), within its bound:
-    # positive around its default (1 where that is 0), the sign kept for "real"
+    # every field drawn on its own within its bound: around its default (1
+    # where that is 0), a following field around its leaders' drawn sum, the
+    # sign kept for a "real" field with a negative default
     vals = {}
     for f in loop.fields:
-        base = f.default if f.follows is None else None
-        scale = abs(base) if base else 1.0
-        sign = -1.0 if (f.bound == "real" and base is not None and base < 0) else 1.0
-        vals[f.name] = sign * scale * 10 ** rng.uniform(-0.5, 0.5)
+        if f.follows is None:
+            sign = -1.0 if (f.bound == "real" and f.default < 0) else 1.0
+            vals[f.name] = sign * (abs(f.default) or 1.0) * 10 ** rng.uniform(-0.5, 0.5)
+    for f in loop.fields:
+        if f.follows is not None:
+            vals[f.name] = (abs(sum(vals[x] for x in f.leaders)) or 1.0) * 10 ** rng.uniform(-0.5, 0.5)
     return vals
 
 
@@ -371,9 +374,11 @@ def structure(loop: Loop) -> Structure:
     and at two values). An entry zero at all of them is taken as zero
     identically: the entries are analytic in the fields (products, sums and
     quotients of them), and an analytic function that vanishes at a random
-    point is zero with probability one. Callers that rely on a pattern check
-    it per point (:func:`rtobjax.numerics.minors.outside_pattern`) and flag
-    a point where it fails. Cached per loop."""
+    point is zero with probability one. That premise is checked on the jaxpr
+    of the state space (``analytic``: only arithmetic, transcendental and
+    static indexing operations); where it fails, callers check the pattern
+    per point (:func:`rtobjax.analysis.generic.pattern_holds`) and flag a
+    point where it does not hold. Cached per loop."""
     rng = np.random.default_rng(20261225)
     A0 = dA = b = C = d = False
     with jax.ensure_compile_time_eval():

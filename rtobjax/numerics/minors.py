@@ -25,13 +25,10 @@ the expansion unchanged (the ``D`` factors of a permutation's cycle cancel).
 No division, no square root: every operation is a multiply-add, elementwise
 over a vmapped batch.
 
-The pattern comes from :func:`structural_pattern`, which evaluates a function
-of the parameters at random points: an entry that is zero at a random point
-of the parameter space is zero identically, with probability one, when the
-entries are analytic in the parameters (rational functions of the fields for
-every state space built by :func:`rtobjax.loops.closed_loop`). Callers check
-at run time that the entries taken as zero are zero (see
-:func:`outside_pattern`) and flag the points where they are not.
+The pattern is static: for a loop, :func:`rtobjax.loops.base.structure`
+derives it from the state space at random points, and
+:func:`rtobjax.analysis.generic.pattern_holds` says where it is checked per
+point.
 """
 
 from __future__ import annotations
@@ -41,7 +38,7 @@ import numpy as np
 
 from .fusion import fused
 
-__all__ = ["det_poly", "expansion_cost", "outside_pattern"]
+__all__ = ["det_poly", "expansion_cost"]
 
 
 def _completable(pattern, lead):
@@ -145,13 +142,3 @@ def det_poly(K, lead, pattern):
     coef = F.get(full, [None] * (m + 1))
     coef = coef + [None] * (m + 1 - len(coef))
     return jnp.stack([zero if c is None else c for c in reversed(coef)])
-
-
-def outside_pattern(A, pattern):
-    """True where an entry of ``A`` (n, n) outside the static ``pattern`` is
-    non-zero: the structural zeros :func:`det_poly` assumed do not hold at
-    this point (a scalar bool; no entry is read twice)."""
-    off = [A[i, j] for i in range(A.shape[-2]) for j in range(A.shape[-1]) if not pattern[i][j]]
-    if not off:
-        return jnp.array(False)
-    return jnp.any(jnp.stack(off) != 0)
