@@ -380,20 +380,18 @@ def structure(loop: Loop) -> Structure:
     per point (:func:`rtobjax.analysis.generic.pattern_holds`) and flag a
     point where it does not hold. Cached per loop."""
     rng = np.random.default_rng(20261225)
-    A0 = dA = b = C = d = False
+    pts = [_random_point(loop, rng) for _ in range(3)]
+    rows = [{**v, loop.gain: 0.0} for v in pts] + pts  # the gain at 0, then drawn
+    p = loop.params(**{f: np.array([r[f] for r in rows]) for f in loop.field_names})
+    # one compiled call for the six points (op by op, the eager evaluation
+    # took 1-2 s per loop at trace time); evaluated now even inside a trace
     with jax.ensure_compile_time_eval():
-        for _ in range(3):
-            vals = _random_point(loop, rng)
-            k = vals[loop.gain]
-            ss0 = [np.asarray(x) for x in state_space(loop, loop.params(**{**vals, loop.gain: 0.0}))]
-            ss1 = [np.asarray(x) for x in state_space(loop, loop.params(**vals))]
-            A0 = A0 | (ss0[0] != 0)
-            dA = dA | ((ss1[0] - ss0[0]) / k != 0)
-            b = b | (ss0[1] != 0) | (ss1[1] != 0)
-            C = C | (ss0[2] != 0) | (ss1[2] != 0)
-            d = d | (ss0[3] != 0) | (ss1[3] != 0)
+        A, b, C, d = (np.asarray(x) for x in jax.jit(jax.vmap(lambda q: state_space(loop, q)))(p))
+    k = np.array([v[loop.gain] for v in pts])[:, None, None]
+    A0, dA = (A[:3] != 0).any(0), ((A[3:] - A[:3]) / k != 0).any(0)
+    b, C, d = ((x != 0).any(0) for x in (b, C, d))
     jaxpr = jax.make_jaxpr(lambda q: state_space(loop, q))(loop.params())
-    return Structure(*(np.asarray(x, bool) for x in (A0, dA, b, C, d)), analytic=_analytic(jaxpr.jaxpr))
+    return Structure(A0, dA, b, C, d, analytic=_analytic(jaxpr.jaxpr))
 
 
 #: primitives whose outputs are analytic in their inputs (where finite), or
