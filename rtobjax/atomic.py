@@ -15,7 +15,7 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["atomic_output"]
+__all__ = ["atomic_output", "write_text_atomic"]
 
 
 @contextmanager
@@ -35,3 +35,11 @@ def atomic_output(path):
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def write_text_atomic(path, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` so that it appears complete or not at all."""
+    p = Path(path)
+    with atomic_output(p) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        f.write(text)
+    return p

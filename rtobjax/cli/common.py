@@ -13,7 +13,7 @@ from pathlib import Path
 
 import click
 
-from rtobjax.atomic import atomic_output
+from rtobjax.atomic import write_text_atomic
 from rtobjax.errors import InputError, safe
 from rtobjax.sweeping.engine import Status
 
@@ -114,14 +114,6 @@ def make_parent(path, opt: str = "--output") -> Path:
         parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise InputError(f"{opt} {path}: cannot create folder {parent} ({e.strerror or e})") from None
-    return p
-
-
-def write_text_atomic(path, text: str) -> Path:
-    """Write ``text`` to ``path`` so that it appears complete or not at all."""
-    p = Path(path)
-    with atomic_output(p) as tmp, open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
     return p
 
 

@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rtobjax.atomic import atomic_output
+from rtobjax.atomic import write_text_atomic
 from rtobjax.errors import InputError
 from rtobjax.reports import performance
 from rtobjax.reports import performance_figures as pf
@@ -307,15 +307,9 @@ def write_guidelines(atlas_paths, out) -> str:
         for a in opened:
             a.close()
     out = Path(out)
-    _write_whole(out / GUIDELINES_FILES[0], md)
-    _write_whole(out / GUIDELINES_FILES[1], js + "\n")
+    write_text_atomic(out / GUIDELINES_FILES[0], md)
+    write_text_atomic(out / GUIDELINES_FILES[1], js + "\n")
     return md
-
-
-def _write_whole(path: Path, text: str) -> None:
-    """Write ``text`` (UTF-8) to ``path`` whole or not at all."""
-    with atomic_output(path) as tmp:
-        Path(tmp).write_text(text, encoding="utf-8")
 
 
 def run_paper(
@@ -408,7 +402,7 @@ def run_paper(
     timings["total"] = time.perf_counter() - t_start
     text = _report(specs, numbers, td, shape, grid, timings, gl, gl_err, pdf, perf)
     rep = out / "REPORT.md"
-    _write_whole(rep, text)
+    write_text_atomic(rep, text)
     return rep
 
 
