@@ -33,6 +33,8 @@ point.
 
 from __future__ import annotations
 
+import functools
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -66,8 +68,15 @@ def _masks_of_size(m, r):
 
 
 def _plan(pattern, lead):
-    """The expansion's steps, row by row: ``(new_mask, old_mask, j, sign)``."""
-    m = len(pattern)
+    """The expansion's steps, row by row: ``(new_mask, old_mask, j, sign)``;
+    cached (the cost estimate and the expansion read the same plan)."""
+    pattern = np.asarray(pattern, bool)
+    return _plan_of(pattern.shape[0], pattern.tobytes(), tuple(int(x) for x in lead))
+
+
+@functools.lru_cache(maxsize=256)
+def _plan_of(m, pattern_bytes, lead):
+    pattern = np.frombuffer(pattern_bytes, bool).reshape(m, m)
     nz, ok = _completable(pattern, lead)
     steps = []
     reached = {0} & ok[0]  # empty: the determinant is structurally zero
@@ -87,13 +96,12 @@ def _plan(pattern, lead):
 def expansion_cost(pattern, lead) -> int:
     """Multiply-adds of :func:`det_poly` for this static pattern (to choose it
     over a Hessenberg reduction; 0 when the determinant is structurally 0)."""
-    m = len(pattern)
     cost = 0
     for r, row in enumerate(_plan(pattern, lead)):
         for _new, _old, j, _s in row:
             # F_r(S) has degree <= r: r+1 products with K[r, j], and one shift where lead
             cost += (r + 1) * bool(pattern[r][j]) + (r + 1) * bool(lead[r] and r == j)
-    return cost if m else 0
+    return cost
 
 
 def _accumulate(acc, t, sign):
