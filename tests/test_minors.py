@@ -2,6 +2,8 @@
 static patterns (rtobjax.loops.base.structure), against sympy's exact
 determinants and numpy's eigenvalues."""
 
+import itertools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -40,11 +42,36 @@ def test_det_poly_is_sympys_exact_determinant(m, density):
         np.testing.assert_array_equal(got, ref)
 
 
+def _term_sums(A):
+    """Descending coefficients of ``per(sI + |A|)``: for each coefficient of
+    ``det(sI - A)``, the sum of the absolute values of its terms (brute force
+    over the permutations of every principal submatrix)."""
+    m = len(A)
+    out = np.zeros(m + 1)
+    out[0] = 1.0
+    for k in range(1, m + 1):
+        for S in itertools.combinations(range(m), k):
+            for perm in itertools.permutations(S):
+                out[k] += np.prod([abs(A[i, j]) for i, j in zip(S, perm, strict=True)])
+    return out
+
+
+def _exact_charpoly(A):
+    """``det(sI - A)`` of the float matrix ``A`` in exact rationals (sympy)."""
+    M = sp.Matrix([[sp.Rational(float(x)) for x in row] for row in A])
+    co = sp.Poly((s * sp.eye(len(A)) - M).det(method="berkowitz"), s).all_coeffs()
+    return np.array([float(x) for x in co])
+
+
 def test_det_poly_is_invariant_under_diagonal_similarity():
     """D A D^-1 with D over 12 decades: every term of the expansion is the
-    same product, so the coefficients agree to rounding relative to the sum
-    of their terms' absolute values (np.poly of |A| bounds that sum)."""
+    same product, so both agree with their exact (sympy) characteristic
+    polynomials to within gamma_(2m) of the sum of each coefficient's terms'
+    absolute values (the bound of the module docstring), and with each
+    other. ``np.poly(-|A|)`` is a cheaper scale (the signed principal minors
+    of ``|A|``, at most the terms' sum): the checks against it are stricter."""
     rng = np.random.default_rng(3)
+    eps = np.finfo(float).eps
     for m in (4, 6, 8):
         pat = rng.random((m, m)) < 0.5
         A = rng.standard_normal((m, m)) * pat
@@ -52,7 +79,10 @@ def test_det_poly_is_invariant_under_diagonal_similarity():
         B = A * D[:, None] / D[None, :]
         a = np.asarray(det_poly(jnp.asarray(A), (1,) * m, pat))
         b = np.asarray(det_poly(jnp.asarray(B), (1,) * m, pat))
-        scale = np.abs(np.poly(-np.abs(A)))  # coefficients of det(sI + |A|): the terms' absolute sums
+        gamma = 2 * m * eps / (1 - 2 * m * eps)
+        for x, X in ((a, A), (b, B)):
+            assert np.all(np.abs(x - _exact_charpoly(X)) <= gamma * _term_sums(X))
+        scale = np.abs(np.poly(-np.abs(A)))
         assert np.all(np.abs(a - b) <= 1e-13 * scale + 1e-300)
         assert np.all(np.abs(a - np.poly(A)) <= 1e-10 * scale)
 
