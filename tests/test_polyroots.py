@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import mpmath
 import numpy as np
 import pytest
+from helpers import rel_root_error
 from scipy.optimize import linear_sum_assignment
 
 from rtobjax.numerics import polyroots as pr
@@ -412,3 +413,43 @@ def test_max_stable_gain_gradient():
     assert np.isfinite(first[-1])
     fd = (first[:4] - first[4:8]) / (2e-7 * np.abs(p[:4]))
     np.testing.assert_allclose(g[:4], fd, rtol=1e-5)
+
+
+def _pairs_poly(rng, n_pairs, spread):
+    w = 10 ** rng.uniform(-spread, spread, n_pairs)
+    zeta = rng.uniform(0.05, 1.0, n_pairs)
+    p = -zeta * w + 1j * w * np.sqrt(1 - zeta**2)
+    return np.real(np.poly(np.concatenate([p, p.conj()]))), np.concatenate([p, p.conj()])
+
+
+@pytest.mark.parametrize("real", [False, True])
+def test_late_sweeps_on_gathered_points(monkeypatch, real):
+    # the last _LATE_SWEEPS sweeps run on the points not yet converged,
+    # gathered, when they are at most 1/_COMPACT of the batch (conjugate pairs
+    # over 6 decades: ~6 % of 2048 late), else on the whole batch (real roots
+    # over 6 decades: ~24 % late); both must give every point's roots as the
+    # solver without the gathering does, and as numpy
+    rng = np.random.default_rng(31)
+    n_pts = 2048
+    cs, refs = [], []
+    for _ in range(n_pts):
+        if real:
+            r = -(10 ** rng.uniform(-3, 3, 6))
+            c = np.poly(r)
+        else:
+            c, r = _pairs_poly(rng, 3, 3)
+        cs.append(c)
+        refs.append(r)
+    cs = jnp.asarray(np.array(cs))
+    re, im = jax.jit(jax.vmap(pr.roots))(cs)
+    monkeypatch.setattr(pr, "_COMPACT_MIN", 10**9)
+    re0, im0 = jax.jit(jax.vmap(pr.roots))(cs)
+    np.testing.assert_allclose(re, re0, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(im, im0, rtol=1e-12, atol=0)
+    z = np.asarray(re) + 1j * np.asarray(im)
+    for k in range(n_pts):
+        # the module's accuracy target against 50-digit roots of the float
+        # coefficients: max(1e-9 |r|, 100 b(r)), b the first-order error bound
+        c = np.asarray(cs[k])
+        if rel_root_error(z[k], refs[k]) > 1e-9:
+            assert scaled_error(c, z[k], mp_roots(c)[0]) <= 1.0, k

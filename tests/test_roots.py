@@ -8,7 +8,7 @@ import pytest
 from helpers import RTOL_ROOT, log_uniform, match_roots, rel_root_error
 
 from rtobjax import Params, char_poly, poles
-from rtobjax.numerics.roots import cubic_max_real_root, cubic_real_roots, quadratic_roots, quartic_roots
+from rtobjax.numerics.roots import cubic_max_real_root, cubic_real_roots, cubic_roots, quadratic_roots, quartic_roots
 
 _qr = jax.jit(jax.vmap(quartic_roots))
 
@@ -192,3 +192,30 @@ def test_quartic_roots_of_python_floats():
     z = np.asarray(quartic_roots(1.0, 10.0, 35.0, 50.0, 24.0))  # (s+1)(s+2)(s+3)(s+4)
     np.testing.assert_allclose(np.sort(z.real), [-4.0, -3.0, -2.0, -1.0], rtol=1e-14)
     assert np.all(z.imag == 0)
+
+
+def test_cubic_roots_all_three_vs_construction():
+    # cubic_roots (gain limits of quartic loops: the crossing polynomial R is a
+    # cubic) returns every root, complex ones included, from the dominant real
+    # root and the deflated quadratic; roots spanning up to 20 decades
+    rng = np.random.default_rng(14)
+    n = 3000
+    small = log_uniform(rng, 1e-3, 1e4, (n, 2)) * rng.choice([-1.0, 1.0], (n, 2))
+    big = log_uniform(rng, 1e-2, 1e18, n) * rng.choice([-1.0, 1.0], n)
+    cplx = rng.random(n) < 0.5
+    r = np.column_stack([big, small]).astype(complex)
+    r[cplx, 1], r[cplx, 2] = small[cplx, 0] + 1j * small[cplx, 1], small[cplx, 0] - 1j * small[cplx, 1]
+    c = log_uniform(rng, 1e-12, 1e2, n)[:, None] * np.real(np.array([np.poly(x) for x in r]))
+    re, im = (np.stack([np.asarray(x) for x in v], 1) for v in jax.vmap(cubic_roots)(*c.T))
+    for k in range(n):
+        got = re[k] + 1j * im[k]
+        assert np.all(np.isfinite(got)), k
+        # the conjugate pair is not polished: a few ulps of the quadratic's
+        # coefficients, relative to the root's modulus (1e-9 leaves 1e6 ulps)
+        assert rel_root_error(got, r[k]) <= 1e-9, (k, got, r[k])
+    # degree drops: a quadratic (conjugate pair), a linear cubic
+    re, im = cubic_roots(*(jnp.asarray(x) for x in (0.0, 2.0, 2.0, 5.0)))
+    got = np.asarray(re) + 1j * np.asarray(im)
+    assert np.isinf(got[2]) and rel_root_error(got[:2], np.roots([2.0, 2.0, 5.0])) <= 1e-15
+    re, im = cubic_roots(*(jnp.asarray(x) for x in (0.0, 0.0, 4.0, -2.0)))
+    assert float(re[0]) == 0.5 and float(im[0]) == 0.0 and np.all(np.isinf(np.asarray(re[1:])))

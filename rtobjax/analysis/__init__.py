@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from rtobjax.analysis import generic
 from rtobjax.loops import RIGID, Loop, get_loop
-from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, flat_params, is_traced, one_block, vmap_points
+from rtobjax.numerics.batch import BLOCK, CPU_OPTIONS, flat_params, host_blocks, is_traced, vmap_points
 
 __all__ = ["analyze", "analyze_point", "frequency", "routh_point", "poles", "zeros"]
 
@@ -50,20 +50,13 @@ def _block_kernel(point, backend: str):
 
 def _by_blocks(point, flat):
     """``vmap(point)`` over the (N,) fields of ``flat`` in blocks of a fixed
-    size, the last one padded by repeating its last point. 0-d fields are
-    broadcast to the block too: one compiled kernel per loop and function,
-    whichever fields vary (the generic kernels take tens of seconds to
-    compile; JAX's persistent cache then serves it to every later call and
-    process)."""
+    size (:func:`~rtobjax.numerics.batch.host_blocks`): one compiled kernel
+    per loop and function, whichever fields vary and whatever N (the generic
+    kernels take tens of seconds to compile; JAX's persistent cache then
+    serves it to every later call and process)."""
     backend = jax.default_backend()
     block = BLOCK if backend == "cpu" else GPU_BLOCK
-    n = next(x.shape[0] for x in flat if x.ndim)
-    kernel = _block_kernel(point, backend)
-    parts = [
-        one_block(kernel, type(flat)(*(x[start : start + block] if x.ndim else x for x in flat)), block)
-        for start in range(0, n, block)
-    ]
-    return jax.tree.map(lambda *vs: jnp.concatenate(vs), *parts) if len(parts) > 1 else parts[0]
+    return host_blocks(_block_kernel(point, backend), flat, block)
 
 
 def _evaluate(point, loop: Loop, params):

@@ -42,6 +42,7 @@ import numpy as np
 
 from rtobjax.errors import InputError
 from rtobjax.loops.base import Loop, state_space, structure
+from rtobjax.numerics.fusion import fused
 from rtobjax.numerics.polynomial import charpoly, routh, routh_stable, ss_numerator
 from rtobjax.numerics.polyroots import max_stable_gain, roots
 from rtobjax.numerics.roots import pow2_below_inverse, quartic_dominant
@@ -218,13 +219,21 @@ def _zeros_lhp(num, c):
     """Routh test of the numerator with leading near-zero coefficients dropped
     (see the module docstring)."""
     n = num.shape[0] - 1
+    # the numerator and c in one kernel, computed once: each Routh test below
+    # would otherwise recompute them (XLA CPU duplicates shared producers)
+    num, c = fused((num, c))
+    num = [num[k] for k in range(n + 1)]
     rho = jnp.abs(c[n] / c[0]) ** (1.0 / n)
     rho = jnp.where(jnp.isfinite(rho) & (rho > 0), rho, 1.0)
-    w = jnp.stack([num[k] * rho ** (n - k) for k in range(n + 1)])
-    big = jnp.max(jnp.abs(w))
-    keep = jnp.abs(w) > ZERO_RTOL * big
-    # shift the kept coefficients to the front: sum over the possible leading offsets
-    lead = jnp.argmax(keep)
+    w = [jnp.abs(num[k] * rho ** (n - k)) for k in range(n + 1)]
+    big = functools.reduce(jnp.maximum, w)
+    # the first kept coefficient (a sum of masks, not argmax: elementwise)
+    lead, run = jnp.zeros((), jnp.int32), jnp.ones((), bool)
+    for k in range(n):
+        run = run & ~(w[k] > ZERO_RTOL * big)
+        lead = lead + run
+    lead, *num = fused([lead] + num)
+    num = jnp.stack(num)
     ok = jnp.array(False)
     for j in range(n):  # degree n - j numerator
         sub = num[j:]

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["BLOCK", "CPU_OPTIONS", "flat_params", "is_traced", "vmap_points", "blocked", "one_block"]
+__all__ = ["BLOCK", "CPU_OPTIONS", "flat_params", "is_traced", "vmap_points", "blocked", "one_block", "host_blocks"]
 
 #: XLA options of jitted batch kernels on CPU: 512-bit vectors where the CPU
 #: has them (LLVM ignores the preference elsewhere); XLA's default is 256.
@@ -116,3 +116,33 @@ def one_block(kernel, p, block: int = BLOCK):
         fields.append(x)
     out = kernel(type(p)(*fields))
     return jax.tree.map(lambda v: jnp.asarray(np.asarray(v)[:n]), out)
+
+
+def host_blocks(kernel, p, block: int = BLOCK):
+    """``kernel`` (jitted, over flat fields of exactly ``block`` points) over
+    the ``(N,)`` and 0-d fields of ``p``, any N: one compiled program for
+    every N, as :func:`one_block`, without its per-call host round trips.
+
+    The fields are read into host arrays once and sliced as views; 0-d
+    fields are broadcast once; every block is dispatched before any result
+    is read, so the Python loop overlaps the compute; the last block is
+    shifted back to end at N (as in :func:`blocked`: overlapped points are
+    computed twice, to the same values) instead of padded; the outputs are
+    joined once on the host. Calls of at most ``block`` points go to
+    :func:`one_block`. (Slicing device arrays and reading each block's
+    outputs back before the next was dispatched cost as much as the
+    kernel itself for the generic report, BENCHMARKS.md.)"""
+    n = next(x.shape[0] for x in p if x.ndim)
+    if n <= block:
+        return one_block(kernel, p, block)
+    host = [np.asarray(x) if x.ndim else np.full((block,), np.asarray(x)) for x in p]
+    starts = list(range(0, n - block, block)) + [n - block]
+    outs = [kernel(type(p)(*(x[s : s + block] if x.shape[0] == n else x for x in host))) for s in starts]
+    keep = n - (len(starts) - 1) * block  # the last block's points past the one before
+
+    def join(*vs):
+        parts = [np.asarray(v) for v in vs]
+        # device_put, not jnp.asarray: the latter is a jitted copy, ~4x slower
+        return jax.device_put(np.concatenate(parts[:-1] + [parts[-1][block - keep :]]))
+
+    return jax.tree.map(join, *outs)

@@ -41,7 +41,10 @@ polynomial zeros by means of Aberth's method", Numer. Algorithms 13, 1996):
    Sweep counts: the least count that met the accuracy target below on 1000
    random polynomials per degree, plus 2 (clusters of roots of similar modulus
    converge linearly at first; they set the count, not the typical case,
-   which converges in 4-7 sweeps).
+   which converges in 4-7 sweeps). Over a batch, the last ``_LATE_SWEEPS``
+   sweeps run only on the points with a root not yet frozen, gathered, when
+   they are at most 1/8 of the batch (else on all of it): frozen roots never
+   move, so every point gets the same sweeps, and the same roots, either way.
 5. Polish. One more Aberth step for every root, unfrozen, and the error
    bound ``b = eps sum|a_k||z|^k / |p'(z)|`` (first-order bound for
    coefficient perturbations of one ulp; Higham, Accuracy and Stability of
@@ -79,8 +82,8 @@ caches, on (n+1, N) coefficient rows with the solver's own elementwise code
 (not a batching pass over a one-point trace: tracing is what a warm compile
 cache leaves of a kernel's start-up); :func:`roots_of_rows` does the same for
 a caller that is vmapped over points and solves several polynomials each.
-XLA runs a while loop's body on one thread, so the solver uses one core
-whatever the machine.
+(XLA splits the loop body's kernels over the cores: a 16384-point degree-6
+block took 15.1 ms on one core and 8.0 ms on two, jax 0.10.2.)
 
 :func:`max_stable_gain` -- the Hurwitz verdict of ``c(K) = p + K q`` can only
 change at ``K > 0`` where the leading or the constant coefficient vanishes or
@@ -97,6 +100,7 @@ candidates are sorted, and one Routh-Hurwitz test
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -109,6 +113,7 @@ from .bits import layout as _layout
 from .bits import pow2 as _pow2
 from .fusion import fused
 from .polynomial import routh_stable
+from .roots import cubic_roots
 from .xpoly import conv, even_odd, polyval_d
 
 __all__ = [
@@ -139,6 +144,14 @@ _CUT_NEAR_DOUBLE = frozenset({7})
 #: degree 11 0.14 -> 0.28, 12 0.12 -> 0.20, 14 0.012 -> 0.056, 16 0.005 -> 0.034
 #: M roots/s, degree 10 slower (0.43 -> 0.32), BENCHMARKS.md, 2026-12-22
 _CUT_PAIRS = 11
+#: the last sweeps run only on the points not yet converged, gathered, when
+#: they are at most 1/_COMPACT of a batch of at least _COMPACT_MIN points
+#: (measured: after all but 6 sweeps, 3 % of two_inertia's degree-6 and 4 %
+#: of filtered8's degree-8 characteristic polynomials have a root not yet
+#: frozen, BENCHMARKS.md)
+_LATE_SWEEPS = 6
+_COMPACT = 8
+_COMPACT_MIN = 1024
 
 
 def _times_pow2(x, k):
@@ -331,7 +344,7 @@ def _solve(c, iters):
     hc, zr, zi, fr = out[: n + 1], out[n + 1 : 2 * n + 1], out[2 * n + 1 : 3 * n + 1], out[3 * n + 1 :]
     tol2, huge = (16 * eps) ** 2, float(2.0 ** (2 * bias // 3))
 
-    def sweep(zr, zi, fr):
+    def sweep(zr, zi, fr, hc=hc):
         sr, si = _pair_sums(zr, zi)
         if n >= _CUT_PAIRS:
             out = _fused(sr + si)
@@ -346,12 +359,33 @@ def _solve(c, iters):
         out = _fused(zr + zi + fr)
         return out[:n], out[n : 2 * n], out[2 * n :]
 
-    def two_sweeps(_, z):  # two per trip: the second writes the loop buffers in place
-        return tuple(tuple(x) for x in sweep(*sweep(*z)))
+    def sweeps(count, z, hc=hc):
+        def two_sweeps(_, z):  # two per trip: the second writes the loop buffers in place
+            return tuple(tuple(x) for x in sweep(*sweep(*z, hc=hc), hc=hc))
 
-    z = lax.fori_loop(0, iters // 2, two_sweeps, (tuple(zr), tuple(zi), tuple(fr)))
-    zr, zi, _ = sweep(*z) if iters % 2 else z
-    zr, zi = list(zr), list(zi)
+        z = lax.fori_loop(0, count // 2, two_sweeps, z)
+        return tuple(tuple(x) for x in sweep(*z, hc=hc)) if count % 2 else z
+
+    z = (tuple(zr), tuple(zi), tuple(fr))
+    batch = c.shape[1:]
+    first = iters - _LATE_SWEEPS
+    if len(batch) == 1 and batch[0] >= _COMPACT_MIN and first > 0:
+        # most points have every root frozen after `first` sweeps (frozen roots
+        # never move again); the rest, when they are at most 1/_COMPACT of the
+        # batch, are gathered and swept on their own (else the whole batch is)
+        z = sweeps(first, z)
+        late = ~functools.reduce(jnp.logical_and, z[2])
+        few_max = batch[0] // _COMPACT
+
+        def few(z):
+            (idx,) = jnp.nonzero(late, size=few_max, fill_value=0)
+            sub = sweeps(_LATE_SWEEPS, jax.tree.map(lambda x: x[idx], z), hc=[h[idx] for h in hc])
+            return jax.tree.map(lambda x, v: x.at[idx].set(v), z, sub)
+
+        z = lax.cond(late.sum() <= few_max, few, functools.partial(sweeps, _LATE_SWEEPS), z)
+    else:
+        z = sweeps(iters, z)
+    zr, zi = list(z[0]), list(z[1])
     # C'. near-double roots: two iterates closing in on two roots much closer to each
     # other than to the rest converge only linearly. For an isolated close pair (the
     # pair's distance below 1e-3 of its mid-point's modulus and of the distance to
@@ -616,8 +650,14 @@ def jw_crossings(p, q, r_roots=None):
     -180 deg where ``K_i > 0``)."""
     (pe, po), (qe, qo) = even_odd(p), even_odd(q)
     if r_roots is None:
-        r = _crossing_poly(pe, po, qe, qo, p.dtype)
-        r_roots = _point_cv(lax.stop_gradient(jnp.stack(r[::-1])))
+        r = [lax.stop_gradient(x) for x in _crossing_poly(pe, po, qe, qo, p.dtype)]
+        # a cubic R (quartic c: rigid) in closed form, ~1/3 the cost of the
+        # Aberth sweeps; a root it loses to a degree drop is inf
+        r_roots = (
+            tuple(jnp.stack(v) for v in cubic_roots(r[3], r[2], r[1], r[0]))
+            if len(r) == 4
+            else _point_cv(jnp.stack(r[::-1]))
+        )
     xr, xi = r_roots
     xs, ks, oks = [], [], []
     for k in range(xr.shape[-1]):

@@ -56,6 +56,7 @@ __all__ = [
     "QuadFactors",
     "cubic_max_real_root",
     "cubic_real_roots",
+    "cubic_roots",
     "pow2",
     "pow2_below_inverse",
     "quadratic_roots",
@@ -233,15 +234,33 @@ def _cubic_real_roots(a, b, c, d, newton: int = 2):
     roots are the cubic's finite ones in that limit; ``a == b == 0``: linear).
     Used by ``max_stable_K_p`` on the Hurwitz determinant ``Delta3(K_p)``.
     """
+    r, e, f, ok = _cubic_dominant(a, b, c, d, newton)
+    q = _quadratic_real_roots(jnp.ones_like(e), e, f)
+    out = (r, _polish3(a, b, c, d, q[0], newton), _polish3(a, b, c, d, q[1], newton))
+    # degenerate / overflowing cubic: b k^2 + c k + d
+    ql = _quadratic_real_roots(b, c, d)
+    return fused(
+        (
+            jnp.where(ok, out[0], ql[0]),
+            jnp.where(ok, out[1], ql[1]),
+            jnp.where(ok, out[2], jnp.inf),
+        )
+    )
 
-    def polish(z):
-        for _ in range(newton):
-            f = ((a * z + b) * z + c) * z + d
-            df = (3.0 * a * z + 2.0 * b) * z + c
-            step = _safe_div(f, df)
-            z = z - jnp.where(jnp.isfinite(step), step, 0.0)
-        return z
 
+def _polish3(a, b, c, d, z, newton):
+    for _ in range(newton):
+        f = ((a * z + b) * z + c) * z + d
+        df = (3.0 * a * z + 2.0 * b) * z + c
+        step = _safe_div(f, df)
+        z = z - jnp.where(jnp.isfinite(step), step, 0.0)
+    return z
+
+
+def _cubic_dominant(a, b, c, d, newton):
+    """The dominant real root ``r`` of ``a k^3 + b k^2 + c k + d`` (polished)
+    and the deflated monic quadratic ``k^2 + e k + f``, with ``ok`` false
+    where the cubic is degenerate or overflows (see :func:`_cubic_real_roots`)."""
     cubic = a != 0
     a_ = jnp.where(cubic, a, 1.0)
     ia = 1.0 / a_  # one division, not three (the roots are Newton-polished on the unnormalised cubic)
@@ -263,7 +282,7 @@ def _cubic_real_roots(a, b, c, d, newton: int = 2):
     t_hi = 2.0 * m * ct - sh
     t_lo = m * (-ct - 2.0 * h) - sh
     t_dom = jnp.where(jnp.abs(t_hi) >= jnp.abs(t_lo), t_hi, t_lo)
-    r = polish(jnp.where(three, t_dom, x1 - sh))
+    r = _polish3(a, b, c, d, jnp.where(three, t_dom, x1 - sh), newton)
     # deflation a (k - r)(k^2 + e k + f)
     back = (r != 0) & (jnp.abs(r) * r * r >= jnp.abs(C))  # |r| >= |C|^(1/3), no cube root
     ir = 1.0 / jnp.where(r != 0, r, 1.0)
@@ -273,18 +292,43 @@ def _cubic_real_roots(a, b, c, d, newton: int = 2):
     f_f = B + r * e_f
     e = jnp.where(back, e_b, e_f)
     f = jnp.where(back, f_b, f_f)
-    q = _quadratic_real_roots(jnp.ones_like(e), e, f)
-    out = (r, polish(q[0]), polish(q[1]))
     ok = cubic & jnp.isfinite(r) & jnp.isfinite(e) & jnp.isfinite(f)
-    # degenerate / overflowing cubic: b k^2 + c k + d
-    ql = _quadratic_real_roots(b, c, d)
-    return fused(
-        (
-            jnp.where(ok, out[0], ql[0]),
-            jnp.where(ok, out[1], ql[1]),
-            jnp.where(ok, out[2], jnp.inf),
-        )
-    )
+    return r, e, f, ok
+
+
+def cubic_roots(a, b, c, d, newton: int = 2):
+    """All three roots of the real cubic ``a k^3 + b k^2 + c k + d`` as
+    ``(re, im)``, two lists of 3 scalars; a root lost to a degree drop is
+    ``inf``. The dominant real root and the deflated quadratic of
+    :func:`_cubic_real_roots` (accurate when the roots span decades), the
+    quadratic's roots in closed form, real or a conjugate pair
+    (:func:`quadratic_roots`; a real pair is Newton-polished on the cubic).
+    Where the cubic degenerates (``a == 0``, or overflow), the roots of
+    ``b k^2 + c k + d`` (linear if ``b == 0``). Not differentiable (used on
+    ``stop_gradient`` inputs: callers polish what they keep)."""
+    r, e, f, ok = _cubic_dominant(a, b, c, d, newton)
+    re1, im1, re2, im2 = quadratic_roots(e, f)
+    real = im1 == 0
+    re1 = jnp.where(real, _polish3(a, b, c, d, re1, newton), re1)
+    re2 = jnp.where(real, _polish3(a, b, c, d, re2, newton), re2)
+    # degenerate: b k^2 + c k + d, monic after one division; linear where b == 0
+    quad = b != 0
+    ib = 1.0 / jnp.where(quad, b, 1.0)
+    l1, li1, l2, li2 = quadratic_roots(c * ib, d * ib)
+    lin = jnp.where(c != 0, -d / jnp.where(c != 0, c, 1.0), jnp.inf)
+    inf = jnp.full_like(r, jnp.inf)
+    zero = jnp.zeros_like(r)
+    re = [
+        jnp.where(ok, r, jnp.where(quad, l1, lin)),
+        jnp.where(ok, re1, jnp.where(quad, l2, inf)),
+        jnp.where(ok, re2, inf),
+    ]
+    im = [
+        jnp.where(ok, zero, jnp.where(quad, li1, zero)),
+        jnp.where(ok, im1, jnp.where(quad, li2, zero)),
+        jnp.where(ok, im2, zero),
+    ]
+    return fused((re, im))
 
 
 def _quadratic_real_roots(a, b, c):
