@@ -20,8 +20,8 @@ half plane, by the Routh-Hurwitz test of the numerator
 (:func:`~rtobjax.numerics.polynomial.ss_numerator`) after its leading
 coefficients that are zero up to rounding are dropped: a coefficient is
 dropped when it is below ``ZERO_RTOL = 1e-10`` of the largest coefficient
-after scaling ``s`` by the poles' geometric-mean modulus (a zero that far out
-is at infinity to working precision).
+after scaling ``s`` by the poles' geometric-mean modulus, rounded to a power
+of two (a zero that far out is at infinity to working precision).
 
 Sparsity: the determinants behind ``c``, ``q`` and the numerators read the
 loop's static pattern of structural non-zeros
@@ -42,6 +42,7 @@ import numpy as np
 
 from rtobjax.errors import InputError
 from rtobjax.loops.base import Loop, state_space, structure
+from rtobjax.numerics.bits import exponent, pow2
 from rtobjax.numerics.fusion import fused
 from rtobjax.numerics.polynomial import charpoly, routh, routh_stable, ss_numerator
 from rtobjax.numerics.polyroots import max_stable_gain, roots
@@ -215,6 +216,20 @@ def output_numerators(loop: Loop, p, c, rows=(0, 1), closed_form: bool = True) -
     return [ss_numerator(A, b, C[i], d[i], pattern=(st.A, st.b, st.C[i], st.d[i])) for i in rows]
 
 
+def _scaled(num, c):
+    """``num[k] rho^(n-k)``, ``rho`` the power of two nearest the poles'
+    geometric-mean modulus ``|c_n / c_0|^(1/n)`` (within a factor 2^(1/2 + 1/n);
+    from the exponent bits: a float64 power is two scalar libm calls on XLA
+    CPU); ``rho = 1`` where ``c_n / c_0`` is 0 or not finite."""
+    n = len(num) - 1
+    ratio = jnp.abs(c[n] / c[0])
+    ok = jnp.isfinite(ratio) & (ratio > 0)
+    e = exponent(jnp.where(ok, ratio, 1.0))
+    # round(e / n) by integer arithmetic (floor division rounds toward -inf)
+    k = jnp.where(ok, (2 * e + n) // (2 * n), 0)
+    return [num[j] * pow2(k * (n - j), c.dtype) for j in range(n + 1)]
+
+
 def _zeros_lhp(num, c):
     """Routh test of the numerator with leading near-zero coefficients dropped
     (see the module docstring)."""
@@ -223,9 +238,7 @@ def _zeros_lhp(num, c):
     # would otherwise recompute them (XLA CPU duplicates shared producers)
     num, c = fused((num, c))
     num = [num[k] for k in range(n + 1)]
-    rho = jnp.abs(c[n] / c[0]) ** (1.0 / n)
-    rho = jnp.where(jnp.isfinite(rho) & (rho > 0), rho, 1.0)
-    w = [jnp.abs(num[k] * rho ** (n - k)) for k in range(n + 1)]
+    w = [jnp.abs(x) for x in _scaled(num, c)]
     big = functools.reduce(jnp.maximum, w)
     # the first kept coefficient (a sum of masks, not argmax: elementwise)
     lead, run = jnp.zeros((), jnp.int32), jnp.ones((), bool)
@@ -310,11 +323,8 @@ def zeros_point(p, loop: Loop, output: str):
     A, b, C, d = closed_loop_rows(loop, p, output)
     num = ss_numerator(A, b, C, d)
     c = charpoly(A)
-    n = num.shape[0] - 1
-    rho = jnp.abs(c[n] / c[0]) ** (1.0 / n)
-    rho = jnp.where(jnp.isfinite(rho) & (rho > 0), rho, 1.0)
-    w = jnp.stack([num[k] * rho ** (n - k) for k in range(n + 1)])
-    num = jnp.where(jnp.abs(w) > ZERO_RTOL * jnp.max(jnp.abs(w)), num, 0.0)
+    w = jnp.abs(jnp.stack(_scaled(num, c)))
+    num = jnp.where(w > ZERO_RTOL * jnp.max(w), num, 0.0)
     re, im = roots(num)
     return re + 1j * im
 
