@@ -81,22 +81,36 @@ def _with_gain(loop: Loop, p, k):
     return p._replace(**{loop.gain: k})
 
 
-def _rank_one(M):
-    """``(u, v)`` with ``M = u v^T`` for a rank-one ``M`` (n, n): the column and
-    the scaled row through its largest entry (one-hot weights, so it vmaps)."""
+def _rank_one(M, pattern):
+    """``(u, v)`` with ``M = u v^T`` for a rank-one ``M`` (n, n) whose
+    structural non-zeros are ``pattern`` (static bool (n, n)): the column and
+    the scaled row through its largest entry. The pivot is chosen among the
+    pattern's entries by elementwise compares and selects (under ``vmap`` an
+    argmax or a sum over the matrix's axes is a reduction over a few elements
+    per point, which XLA's CPU backend runs far slower)."""
     n = M.shape[0]
-    flat = jnp.abs(M).reshape(-1)
-    k = jnp.argmax(flat)
-    i, j = k // n, k % n
-    ei = (jnp.arange(n) == i).astype(M.dtype)
-    ej = (jnp.arange(n) == j).astype(M.dtype)
-    # elementwise products and sums, not matrix products: under vmap those are
-    # batched dots, which XLA's CPU backend runs far slower than reductions
-    u = (M * ej[None, :]).sum(1)
-    row = (M * ei[:, None]).sum(0)
-    piv = (row * ej).sum()
-    v = jnp.where(piv != 0, row / jnp.where(piv != 0, piv, 1.0), 0.0)
-    return u, v
+    cand = [(i, j) for i in range(n) for j in range(n) if pattern[i, j]]
+    if not cand:
+        return jnp.zeros((n,), M.dtype), jnp.zeros((n,), M.dtype)
+    best, pick = jnp.abs(M[cand[0]]), [jnp.array(True)] + [jnp.array(False)] * (len(cand) - 1)
+    for k, ij in enumerate(cand[1:], 1):
+        better = jnp.abs(M[ij]) > best
+        best = jnp.where(better, jnp.abs(M[ij]), best)
+        pick = [jnp.where(better, False, x) for x in pick[:k]] + [better] + pick[k + 1 :]
+    rows, cols = sorted({i for i, _ in cand}), sorted({j for _, j in cand})
+
+    def select(vals):  # the value of the picked candidate
+        out = vals[0]
+        for f, v in zip(pick[1:], vals[1:]):
+            out = jnp.where(f, v, out)
+        return out
+
+    piv = select([M[ij] for ij in cand])
+    zero = jnp.zeros((), M.dtype)
+    u = [select([M[r, j] for _, j in cand]) if r in rows else zero for r in range(n)]
+    row = [select([M[i, c] for i, _ in cand]) if c in cols else zero for c in range(n)]
+    inv = jnp.where(piv != 0, 1.0 / jnp.where(piv != 0, piv, 1.0), 0.0)
+    return jnp.stack(u), jnp.stack([x * inv for x in row])
 
 
 def gain_polys(loop: Loop, p, closed_form: bool = True):
@@ -135,8 +149,8 @@ def gain_polys_raw(loop: Loop, p, closed_form: bool = True):
     else:
         A0 = state_space(loop, _with_gain(loop, p, jnp.zeros_like(k)))[0]
         A1 = state_space(loop, _with_gain(loop, p, jnp.ones_like(k)))[0]
-        u, v = _rank_one(A1 - A0)
         st = structure(loop)
+        u, v = _rank_one(A1 - A0, st.dA)
         P = charpoly(A0, pattern=st.A0)
         Q = -ss_numerator(A0, u, v, pattern=(st.A0, st.dA.any(1), st.dA.any(0), False))
     return P, Q
@@ -285,8 +299,13 @@ def analyze_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.ndar
         abscissa, zeta, wn = quartic_dominant(*c, iters=3)
     else:
         re, im = roots(c)
-        mag = jnp.sqrt(re * re + im * im)
-        zeta = jnp.min(jnp.where(mag > 0, -re / jnp.where(mag > 0, mag, 1.0), -jnp.sign(re)))
+        re, im = [re[k] for k in range(re.shape[0])], [im[k] for k in range(im.shape[0])]
+        mag = [jnp.sqrt(x * x + y * y) for x, y in zip(re, im)]
+        # a min over the n roots as elementwise minima (a reduction over n
+        # elements per point is slow on XLA CPU)
+        zeta = functools.reduce(
+            jnp.minimum, [jnp.where(m > 0, -x / jnp.where(m > 0, m, 1.0), -jnp.sign(x)) for x, m in zip(re, mag)]
+        )
         abscissa, wn = re[0], mag[0]
     P = structural_zeros(P0, Q, getattr(q, loop.gain))
     limits = max_stable_gain(P, Q)

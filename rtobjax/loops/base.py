@@ -309,8 +309,10 @@ def closed_loop(loop: Loop, p) -> ClosedLoop:
     Dm, Dr = Dc[:, :m], Dc[:, m]
     # products as broadcast sums, not matrix products: under vmap those become
     # batched dots, which XLA's CPU backend runs far slower than elementwise code
-    DmCm = (Dm[:, :, None] * Cm[None, :, :]).sum(1)
-    BcCm = (Bc[:, :m, None] * Cm[None, :, :]).sum(1)
+    # (and the sums over the m measurements unrolled: a sum over an axis of
+    # m elements per point is a slow reduction there too)
+    DmCm = functools.reduce(jnp.add, [Dm[:, k, None] * Cm[k][None, :] for k in range(m)])
+    BcCm = functools.reduce(jnp.add, [Bc[:, k, None] * Cm[k][None, :] for k in range(m)])
     A = jnp.block([[Ap + Bp[:, None] * DmCm[0][None, :], Bp[:, None] * Cc[0][None, :]], [BcCm, Ac]])
     b = jnp.concatenate([Bp * Dr[0], Bc[:, m]])
     C = jnp.concatenate(
