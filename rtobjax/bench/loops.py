@@ -72,7 +72,7 @@ def run(quick: bool = False) -> str:
     from rtobjax.numerics.polynomial import routh_stable
 
     n_g, n_np4, n_8, n_np8, n_rh = SIZES[quick]
-    reps = 2 if quick else 3
+    reps = 2 if quick else 5
     rows = []
 
     p = rigid_points(n_g)
