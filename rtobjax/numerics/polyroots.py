@@ -146,9 +146,9 @@ _CUT_NEAR_DOUBLE = frozenset({7})
 _CUT_PAIRS = 11
 #: the last sweeps run only on the points not yet converged, gathered, when
 #: they are at most 1/_COMPACT of a batch of at least _COMPACT_MIN points
-#: (measured: after all but 6 sweeps, 3 % of two_inertia's degree-6 and 4 %
-#: of filtered8's degree-8 characteristic polynomials have a root not yet
-#: frozen, BENCHMARKS.md)
+#: (measured on 16384 random points: after all but 6 sweeps, 3.5 % of
+#: two_inertia's degree-6 and 4.2 % of filtered8's degree-8 characteristic
+#: polynomials have a root not yet frozen, BENCHMARKS.md)
 _LATE_SWEEPS = 6
 _COMPACT = 8
 _COMPACT_MIN = 1024
@@ -651,8 +651,8 @@ def jw_crossings(p, q, r_roots=None):
     (pe, po), (qe, qo) = even_odd(p), even_odd(q)
     if r_roots is None:
         r = [lax.stop_gradient(x) for x in _crossing_poly(pe, po, qe, qo, p.dtype)]
-        # a cubic R (quartic c: rigid) in closed form, ~1/3 the cost of the
-        # Aberth sweeps; a root it loses to a degree drop is inf
+        # a cubic R (quartic c: rigid) in closed form, far cheaper than the
+        # Aberth iteration (BENCHMARKS.md); a root lost to a degree drop is inf
         r_roots = (
             tuple(jnp.stack(v) for v in cubic_roots(r[3], r[2], r[1], r[0]))
             if len(r) == 4
