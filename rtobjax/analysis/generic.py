@@ -92,17 +92,16 @@ def _rank_one(M, pattern):
     cand = [(i, j) for i in range(n) for j in range(n) if pattern[i, j]]
     if not cand:
         return jnp.zeros((n,), M.dtype), jnp.zeros((n,), M.dtype)
-    best, pick = jnp.abs(M[cand[0]]), [jnp.array(True)] + [jnp.array(False)] * (len(cand) - 1)
+    best, pick = jnp.abs(M[cand[0]]), jnp.zeros((), jnp.int32)
     for k, ij in enumerate(cand[1:], 1):
         better = jnp.abs(M[ij]) > best
-        best = jnp.where(better, jnp.abs(M[ij]), best)
-        pick = [jnp.where(better, False, x) for x in pick[:k]] + [better] + pick[k + 1 :]
-    rows, cols = sorted({i for i, _ in cand}), sorted({j for _, j in cand})
+        best, pick = jnp.where(better, jnp.abs(M[ij]), best), jnp.where(better, k, pick)
+    rows, cols = {i for i, _ in cand}, {j for _, j in cand}
 
     def select(vals):  # the value of the picked candidate
         out = vals[0]
-        for f, v in zip(pick[1:], vals[1:]):
-            out = jnp.where(f, v, out)
+        for k, v in enumerate(vals[1:], 1):
+            out = jnp.where(pick == k, v, out)
         return out
 
     piv = select([M[ij] for ij in cand])
