@@ -186,6 +186,31 @@ def test_exact_zero_and_infinite_roots():
     np.testing.assert_allclose(z[1, 0].real, -1e-150, rtol=1e-12)  # tiny, not zero
 
 
+@pytest.mark.parametrize("rows", [False, True])
+def test_raw_roots_against_mpmath(rows):
+    """``raw_roots`` (no polish, pairing or sort) still meets the module's
+    accuracy target against 50-digit roots, on random polynomials with exact
+    zero roots and one degree drop per degree (a root +inf); ``raw_roots_of_rows``
+    (a vmapped caller's rows, one batch) gives the same values."""
+    rng = np.random.default_rng(11)
+    for n in (3, 5, 6, 8):
+        cs = np.array([random_poly(rng, n) for _ in range(12)] + [np.r_[0.0, random_poly(rng, n - 1)]])
+        if rows:  # points of 2 rows each, as rtobjax.numerics.frequency calls it
+            re, im = jax.jit(jax.vmap(pr.raw_roots_of_rows))(jnp.asarray(cs.reshape(-1, 1, n + 1).repeat(2, 1)))
+            assert np.array_equal(re[:, 0], re[:, 1]) and np.array_equal(im[:, 0], im[:, 1])
+            re, im = re[:, 0], im[:, 0]
+        else:
+            re, im = jax.jit(jax.vmap(pr.raw_roots))(jnp.asarray(cs))
+        z = np.asarray(re) + 1j * np.asarray(im)
+        for c, zz in zip(cs[:-1], z[:-1]):
+            ref, _ = mp_roots(c)
+            assert scaled_error(c, zz, ref) <= 1.0, (c.tolist(), zz, ref)
+            assert np.sum(zz == 0) == n - np.nonzero(c)[0][-1]
+        assert np.sum(z[-1] == np.inf) == 1
+        fin = z[-1][np.isfinite(z[-1])]
+        assert scaled_error(cs[-1][1:], fin, mp_roots(cs[-1][1:])[0]) <= 1.0
+
+
 def test_wide_span_quartic():
     r = np.array([-5.8e7, -2.37, -0.825, -1.1e-6])
     z = solve([np.poly(r) * 7.2e-4])[0]

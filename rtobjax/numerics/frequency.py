@@ -4,8 +4,9 @@ sensitivity peak, for ONE point (vmap for a batch). Pure jnp.
 
 Every quantity is a condition on the imaginary axis, and with ``x = w^2``
 (:mod:`rtobjax.numerics.xpoly`) each is a real polynomial equation in ``x``
-solved by the Aberth root finder (:func:`rtobjax.numerics.polyroots.roots`),
-never a frequency grid that could step over a narrow peak:
+solved by the Aberth root finder (:func:`rtobjax.numerics.polyroots.raw_roots`:
+each candidate is refined on its own condition below, so the solver's polish,
+pairing and sort are not needed), never a frequency grid that could step over a narrow peak:
 
 - ``|T|`` crosses a level ``h``: ``|N|^2 - h^2 |D|^2 = 0`` (degree n);
 - ``|T|`` is stationary (its peak): ``A' B - A B' = 0`` with ``A = |N|^2``,
@@ -42,7 +43,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from .bits import pow2
-from .polyroots import jw_crossing_poly, jw_crossings, roots_of_rows
+from .polyroots import jw_crossing_poly, jw_crossings, raw_roots_of_rows
 from .xpoly import conv, deriv, even_odd, mag2, mag2_at, polyval_d, sub, trim
 
 __all__ = ["Response", "Margins", "REAL_TOL", "RESIDUAL_RTOL", "scale_of", "rescale", "response", "margins", "measures"]
@@ -234,7 +235,7 @@ def _solve_all(polys):
             jnp.stack([jnp.asarray(v) for v in ([0.0 * polys[i][0]] * (m - len(polys[i])) + list(polys[i]))][::-1])
             for i in group
         ]
-        re, im = roots_of_rows(lax.stop_gradient(jnp.stack(rows)))
+        re, im = raw_roots_of_rows(jnp.stack(rows))
         for j, i in enumerate(group):
             out[i] = (re[j], im[j])
     return out

@@ -91,7 +91,9 @@ where ``c(jw, K) = 0`` for some ``w > 0``. With ``P(jw) = E_p(x) + jw O_p(x)``,
 ``x = w^2`` (even and odd parts), the last condition is ``E_p + K E_q = 0 =
 O_p + K O_q``; eliminating ``K`` leaves ``R(x) = O_p E_q - E_p O_q = 0``
 (degree <= n-1; ``w R(w^2) = Im(P conj Q)``), whose positive real roots give
-``K = -Re(P conj Q) / |Q|^2``. Each candidate ``(x, K)`` is polished by two
+``K = -Re(P conj Q) / |Q|^2`` (the roots of ``R``: the cubic in closed form,
+:func:`rtobjax.numerics.roots.cubic_roots`; higher degrees by
+:func:`raw_roots`, the Aberth iterates without the final stages). Each candidate ``(x, K)`` is polished by two
 Newton steps on the two equations (kept where they lower the residual) so
 that cancellation in ``R``'s coefficients does not limit the accuracy. The
 candidates are sorted, and one Routh-Hurwitz test
@@ -123,6 +125,8 @@ __all__ = [
     "jw_crossing_poly",
     "jw_crossings",
     "max_stable_gain",
+    "raw_roots",
+    "raw_roots_of_rows",
     "roots",
     "roots_of_rows",
     "spectral_abscissa",
@@ -273,10 +277,12 @@ def _aberth(pr, pi, dr, di, sr, si):
     return (pr * gr + pi * gi) * inv, (pi * gr - pr * gi) * inv
 
 
-def _solve(c, iters):
+def _solve(c, iters, finish=True):
     """All roots of the polynomials ``c`` ((n+1, ...) descending, a batch in the
     trailing axes: every operation is elementwise over them): (re, im), each
-    (n, ...), sorted."""
+    (n, ...), sorted. ``finish=False``: the iterates after the sweeps (steps
+    1-4 of the module docstring, exact zeros and infinities included), not
+    refined, paired or sorted (:func:`raw_roots`)."""
     n = c.shape[0] - 1
     dt = c.dtype
     itype, bias, _ = _layout(dt)
@@ -386,6 +392,12 @@ def _solve(c, iters):
     else:
         z = sweeps(iters, z)
     zr, zi = list(z[0]), list(z[1])
+    if not finish:
+        rho = _pow2(top, dt)
+        re = [jnp.where(k < act, zr[k] * rho, jnp.where(k < act + m, zero, jnp.inf)) for k in range(n)]
+        im = [jnp.where(k < act, zi[k] * rho, zero) for k in range(n)]
+        out = _fused(re + im)
+        return jnp.stack(out[:n]), jnp.stack(out[n:])
     # C'. near-double roots: two iterates closing in on two roots much closer to each
     # other than to the rest converge only linearly. For an isolated close pair (the
     # pair's distance below 1e-3 of its mid-point's modulus and of the distance to
@@ -471,12 +483,12 @@ def _as_float(c):
     return c if jnp.issubdtype(c.dtype, jnp.floating) else c.astype(jnp.result_type(float))
 
 
-def _point(c):
+def _point(c, finish=True):
     n = c.shape[-1] - 1
-    return _solve(c, ITERATIONS.get(n, 16))
+    return _solve(c, ITERATIONS.get(n, 16), finish)
 
 
-def _columns(c):
+def _columns(c, finish=True):
     """The solver on a batch ``c`` ((N, n+1)) written for it, not vmapped: the
     coefficients as (n+1, N) rows, so that :func:`_solve`'s elementwise code
     runs on (N,) vectors. Tracing it once costs what tracing one point does
@@ -484,36 +496,43 @@ def _columns(c):
     dispatch); a ``vmap`` would trace one point and then batch every operation
     again, for each call site. Returns ``(re, im)``, each (N, n)."""
     n = c.shape[-1] - 1
-    re, im = _solve(c.T, ITERATIONS.get(n, 16))
+    re, im = _solve(c.T, ITERATIONS.get(n, 16), finish)
     return re.T, im.T
 
 
-def _blocked(x, block):
+def _blocked(x, block, finish=True):
     """:func:`_columns` over ``x`` ((N, n+1)) in ``block``-point pieces: a
     ``fori_loop`` whose last piece is shifted back to end at N (overlapping the
     one before; the overlap is computed twice, to the same values), so nothing
     is padded."""
     n, d = x.shape[0], x.shape[-1] - 1
     if n <= block:
-        return _columns(x)
+        return _columns(x, finish)
     out = (jnp.zeros((n, d), x.dtype), jnp.zeros((n, d), x.dtype))
 
     def body(i, out):
         start = jnp.minimum(i * block, n - block)
-        r = _columns(lax.dynamic_slice_in_dim(x, start, block))
+        r = _columns(lax.dynamic_slice_in_dim(x, start, block), finish)
         return tuple(lax.dynamic_update_slice_in_dim(o, v, start, 0) for o, v in zip(out, r))
 
     return lax.fori_loop(0, -(-n // block), body, out)
 
 
-_point_cv = jax.custom_batching.custom_vmap(_point)
+def _point_solver(finish):
+    """:func:`_point` as a ``custom_vmap``: batched, the blocked column solver."""
+    one = functools.partial(_point, finish=finish)
+    cv = jax.custom_batching.custom_vmap(one)
+
+    @cv.def_vmap
+    def _vmap(axis_size, in_batched, c):
+        if not in_batched[0]:
+            return one(c), (False, False)
+        return _blocked(c, _BLOCK, finish), (True, True)
+
+    return cv
 
 
-@_point_cv.def_vmap
-def _point_vmap(axis_size, in_batched, c):
-    if not in_batched[0]:
-        return _point(c), (False, False)
-    return _blocked(c, _BLOCK), (True, True)
+_point_cv, _raw_cv = _point_solver(True), _point_solver(False)
 
 
 @jax.custom_jvp
@@ -558,19 +577,23 @@ def _roots_jvp(primals, tangents):
     return (re, im), (dre, jnp.where(im == 0, 0, dim))
 
 
-def _rows(c):
-    return _blocked(c, _BLOCK)
+def _rows_solver(finish):
+    """:func:`_blocked` on the rows of ``c`` ((m, n+1)) as a ``custom_vmap``:
+    batched, every point's rows are solved as one batch."""
+    rows = functools.partial(_blocked, block=_BLOCK, finish=finish)
+    cv = jax.custom_batching.custom_vmap(rows)
+
+    @cv.def_vmap
+    def _vmap(axis_size, in_batched, c):
+        if not in_batched[0]:
+            return rows(c), (False, False)
+        re, im = rows(c.reshape((-1, c.shape[-1])))
+        return (re.reshape(c.shape[:-1] + (-1,)), im.reshape(c.shape[:-1] + (-1,))), (True, True)
+
+    return cv
 
 
-_rows_cv = jax.custom_batching.custom_vmap(_rows)
-
-
-@_rows_cv.def_vmap
-def _rows_vmap(axis_size, in_batched, c):
-    if not in_batched[0]:
-        return _rows(c), (False, False)
-    re, im = _blocked(c.reshape((-1, c.shape[-1])), _BLOCK)  # every point's rows, one batch
-    return (re.reshape(c.shape[:-1] + (-1,)), im.reshape(c.shape[:-1] + (-1,))), (True, True)
+_rows_cv, _raw_rows_cv = _rows_solver(True), _rows_solver(False)
 
 
 @jax.custom_jvp
@@ -586,6 +609,25 @@ def roots_of_rows(c):
 @roots_of_rows.defjvp
 def _roots_of_rows_jvp(primals, tangents):
     return jax.jvp(jax.vmap(roots), primals, tangents)
+
+
+def raw_roots(c):
+    """The Aberth iterates of :func:`roots` after its sweeps, ``(re, im)``, two
+    (n,) arrays in no particular order: exact zeros are ``+0.0`` and each
+    leading zero coefficient gives ``+inf`` as there, but there is no polish
+    step, no near-double-root step, no snapping of conjugate pairs (a real
+    root keeps an imaginary part of the order of its rounding) and no sort.
+    For callers that refine each candidate on their own condition and need
+    no order (:func:`jw_crossings`, :mod:`rtobjax.numerics.frequency`): at
+    about half the cost of :func:`roots` at degree 5-8. Not differentiated
+    (the coefficients pass through ``stop_gradient``)."""
+    return _raw_cv(lax.stop_gradient(_as_float(c)))
+
+
+def raw_roots_of_rows(c):
+    """:func:`raw_roots` of each row of ``c`` ((m, n+1)), batched as
+    :func:`roots_of_rows`: ``(re, im)``, each (m, n)."""
+    return _raw_rows_cv(lax.stop_gradient(_as_float(c)))
 
 
 def spectral_abscissa(c):
@@ -656,7 +698,7 @@ def jw_crossings(p, q, r_roots=None):
         r_roots = (
             tuple(jnp.stack(v) for v in cubic_roots(r[3], r[2], r[1], r[0]))
             if len(r) == 4
-            else _point_cv(jnp.stack(r[::-1]))
+            else raw_roots(jnp.stack(r[::-1]))
         )
     xr, xi = r_roots
     xs, ks, oks = [], [], []
