@@ -329,3 +329,34 @@ def test_analysis_frequency_stays_the_function():
     an._frequency_point(rtobjax.RIGID)  # imports the report module
     assert an.frequency is fn and callable(an.frequency)
     assert rtobjax.frequency is fn
+
+
+#: points of `rtobjax bench frequency`'s set (hard environment, J_n = J)
+#: with a flat sensitivity peak (Ms 1.0-1.07, g_d near 10 rad/s): with 2
+#: Newton steps on the slope of the expanded stationary polynomial, Ms came
+#: out 2.5-4.1 % low at these; the accurately formed Newton steps of
+#: rtobjax.numerics.frequency bring them to <= 6e-11
+FLAT_MS = [
+    dict(J=0.0003145444307733931, g_d=10.805689157242021, g_r=153.2329192884139, K_p=23.74702973655951),
+    dict(J=0.00041358855170499945, g_d=10.953705315353515, g_r=489.7022549681168, K_p=12.437382889434776),
+    dict(J=0.001653860093994415, g_d=14.479890576706442, g_r=289.70010667622205, K_p=0.5916157817764132),
+]
+#: a known limit: here Ms is still 8e-4 low (no stationary point of the
+#: polynomial condition lies near the flat maximum at 1.0036); bounded so
+#: that a change is seen
+FLAT_MS_LOW = dict(J=0.00042661909086860294, g_d=10.060239463821192, g_r=29.582501727301526, K_p=9.639398114994892)
+
+
+def test_flat_sensitivity_peaks_against_a_refined_dense_sweep():
+    loop = rtobjax.get_loop("rigid")
+    errs = []
+    for kw in [*FLAT_MS, FLAT_MS_LOW]:
+        p = loop.params("hard", **kw)
+        got = float(rtobjax.frequency(p, loop)["sensitivity_peak"])
+        A0, u, v = _loop_ss(loop, p)
+        poles = np.linalg.eigvals(_ss(loop, p)[0])
+        ms, _w = _refined_max(lambda w, A0=A0, u=u, v=v: 1 / np.abs(1 + _freq_resp(A0, u, v, 0.0, w)), poles)
+        assert got <= ms * (1 + 1e-12), (kw, got, ms)  # a value of |S| on the axis, never above its maximum
+        errs.append(float(_rel(got, ms)))
+    assert max(errs[:-1]) <= 1e-9, errs
+    assert errs[-1] <= 1e-3, errs

@@ -4,9 +4,10 @@ sensitivity peak, for ONE point (vmap for a batch). Pure jnp.
 
 Every quantity is a condition on the imaginary axis, and with ``x = w^2``
 (:mod:`rtobjax.numerics.xpoly`) each is a real polynomial equation in ``x``
-solved by the Aberth root finder (:func:`rtobjax.numerics.polyroots.raw_roots`:
-each candidate is refined on its own condition below, so the solver's polish,
-pairing and sort are not needed), never a frequency grid that could step over a narrow peak:
+solved by the Aberth root finder (:func:`rtobjax.numerics.polyroots.roots`;
+for the stationary points its raw iterates,
+:func:`~rtobjax.numerics.polyroots.raw_roots`, see :func:`_solve_all`), never
+a frequency grid that could step over a narrow peak:
 
 - ``|T|`` crosses a level ``h``: ``|N|^2 - h^2 |D|^2 = 0`` (degree n);
 - ``|T|`` is stationary (its peak): ``A' B - A B' = 0`` with ``A = |N|^2``,
@@ -43,8 +44,8 @@ import jax.numpy as jnp
 from jax import lax
 
 from .bits import pow2
-from .polyroots import jw_crossing_poly, jw_crossings, raw_roots_of_rows
-from .xpoly import conv, deriv, even_odd, mag2, mag2_at, polyval_d, sub, trim
+from .polyroots import jw_crossing_poly, jw_crossings, raw_roots_of_rows, roots_of_rows
+from .xpoly import conv, deriv, even_odd, mag2, mag2_at, mag2_at2, polyval_d, sub, trim
 
 __all__ = ["Response", "Margins", "REAL_TOL", "RESIDUAL_RTOL", "scale_of", "rescale", "response", "margins", "measures"]
 
@@ -68,6 +69,14 @@ ILLINOIS_STEPS = 12
 REFINE = 2
 #: a polished crossing is kept when |g(x)| <= RESIDUAL_RTOL * sum |g_i| x^i
 RESIDUAL_RTOL = 1e-8
+#: Newton steps on every stationary point before the false-position refinement.
+#: Measured on the 200,000 points of `rtobjax bench frequency` against the
+#: previous rule (2 steps with the slope of the expanded polynomial): Ms
+#: came out higher at 2,877 of 149,695 stable points, by up to 1e-3, never
+#: lower by more than 6.4e-12; on 14 of those points checked against a
+#: dense numpy sweep refined by bounded optimisation the old rule was up to
+#: 4.1 % low (BENCHMARKS.md)
+NEWTON_STEPS = 5
 
 
 class Response(NamedTuple):
@@ -129,18 +138,18 @@ def _stationary(num, den):
     return trim(sub(conv(deriv(a), b), conv(a, deriv(b)))[:-1], TRIM_RTOL)
 
 
-def _max_ratio(num, den, lim, found, h):
+def _max_ratio(num, den, lim, found):
     """``(max f, argmax x)`` of ``f(x) = |num(jw)|^2 / |den(jw)|^2`` over
     ``x = w^2 >= 0``, with ``lim`` the value as ``x -> inf``: f at ``x = 0``,
     at the stationary points ``found`` (``(x, ok)``, (m,) arrays, roots of
-    ``h``) and ``lim``. Each stationary point is first polished by two Newton
-    steps on ``A' B - A B'`` formed from the even and odd parts (its
-    derivative from ``h``), a step kept only where it raises ``f``: near a
-    sharp resonance the roots of ``h`` cluster and lose digits, and ``f``
-    there is steep. All candidates are handled as one (m,) array (one
-    program for all of them, not m unrolled copies: the compile time); the
-    largest is then refined by false position (below)."""
-    dh = deriv(h)
+    ``A' B - A B'``) and ``lim``. Each stationary point is first polished by
+    ``NEWTON_STEPS`` Newton steps on ``g = A' B - A B'`` with ``g' = A'' B -
+    A B''``, both formed from the even and odd parts (not from the expanded
+    polynomial, whose coefficients cancel near a sharp resonance or a flat
+    peak), a step kept only where it raises ``f``. All candidates are
+    handled as one (m,) array (one program for all of them, not m unrolled
+    copies: the compile time); the largest are then refined by false
+    position (below)."""
     x, ok = found
 
     def f_at(x):
@@ -148,15 +157,19 @@ def _max_ratio(num, den, lim, found, h):
         b, db = mag2_at(den, x)
         return a / b, da * b - a * db
 
+    def fg_at(x):
+        a, da, d2a = mag2_at2(num, x)
+        b, db, d2b = mag2_at2(den, x)
+        return a / b, da * b - a * db, d2a * b - a * d2b
+
     f0 = f_at(0.0 * num[0])[0]
     f0 = jnp.where(jnp.isfinite(f0), f0, -jnp.inf)
-    f, g = f_at(x)
-    for _ in range(2):
-        slope = polyval_d(dh, x)[0]
-        x1 = x - g / jnp.where(slope != 0, slope, 1.0)
-        f1, g1 = f_at(x1)
-        take = (slope != 0) & (x1 > 0) & jnp.isfinite(f1) & (f1 >= f)
-        x, f, g = jnp.where(take, x1, x), jnp.where(take, f1, f), jnp.where(take, g1, g)
+    f, g, dg = fg_at(x)
+    for _ in range(NEWTON_STEPS):
+        x1 = x - g / jnp.where(dg != 0, dg, 1.0)
+        f1, g1, dg1 = fg_at(x1)
+        take = (dg != 0) & (x1 > 0) & jnp.isfinite(f1) & (f1 >= f)
+        x, f, g, dg = (jnp.where(take, u, v) for u, v in ((x1, x), (f1, f), (g1, g), (dg1, dg)))
     # the REFINE largest candidates after the Newton steps (in their order);
     # then, as a root of a high-degree h near a sharp resonance can be off by
     # more than Newton on the expanded h' mends: where f' changes sign from +
@@ -224,10 +237,16 @@ def _solve_all(polys):
     the long ones (the stationary points, degree 2n - 2) each padded with
     leading zeros to their group's largest degree and solved in one batched
     call (two solver instances: one would compile faster but run the
-    crossings at twice their degree)."""
+    crossings at twice their degree). The crossings take the finished roots
+    (:func:`~rtobjax.numerics.polyroots.roots_of_rows`: two crossings close
+    together are a near-double real root, which the solver's last stages
+    put on the axis, and the real-root test ``REAL_TOL`` needs that); the
+    stationary points, where every real part is a candidate, the raw
+    iterates (:func:`~rtobjax.numerics.polyroots.raw_roots_of_rows`)."""
     cut = min(len(a) for a in polys) + 1
     out = [None] * len(polys)
-    for group in ([i for i, a in enumerate(polys) if len(a) <= cut], [i for i, a in enumerate(polys) if len(a) > cut]):
+    short = [i for i, a in enumerate(polys) if len(a) <= cut]
+    for group in (short, [i for i, a in enumerate(polys) if len(a) > cut]):
         if not group:
             continue
         m = max(len(polys[i]) for i in group)
@@ -235,7 +254,8 @@ def _solve_all(polys):
             jnp.stack([jnp.asarray(v) for v in ([0.0 * polys[i][0]] * (m - len(polys[i])) + list(polys[i]))][::-1])
             for i in group
         ]
-        re, im = raw_roots_of_rows(jnp.stack(rows))
+        solve = roots_of_rows if group is short else raw_roots_of_rows
+        re, im = solve(lax.stop_gradient(jnp.stack(rows)))
         for j, i in enumerate(group):
             out[i] = (re[j], im[j])
     return out
@@ -258,7 +278,6 @@ class _Resp(NamedTuple):
     D: jnp.ndarray
     t0: jnp.ndarray
     h2: jnp.ndarray
-    stat: list
 
 
 def _response_polys(num, den, e):
@@ -268,7 +287,7 @@ def _response_polys(num, den, e):
     h2 = DROP2 * t0 * t0
     level = trim(sub(mag2(N), mag2(D), h2), TRIM_RTOL)
     stat = _stationary(N, D)
-    return _Resp(N, D, t0, h2, stat), [level, stat]
+    return _Resp(N, D, t0, h2), [level, stat]
 
 
 def _response_finish(r: _Resp, sigma, level_roots, stat_roots) -> Response:
@@ -276,7 +295,7 @@ def _response_finish(r: _Resp, sigma, level_roots, stat_roots) -> Response:
     xb = jnp.min(jnp.where(ok, x, jnp.inf))
     defined = jnp.isfinite(r.t0) & (r.t0 != 0)
     bw = jnp.where(defined, jnp.sqrt(xb) * sigma, jnp.nan)
-    peak2, xp = _max_ratio(r.N, r.D, (r.N[0] / r.D[0]) ** 2, _real_positive(stat_roots), r.stat)
+    peak2, xp = _max_ratio(r.N, r.D, (r.N[0] / r.D[0]) ** 2, _real_positive(stat_roots))
     return Response(bw, jnp.sqrt(peak2), jnp.sqrt(xp) * sigma)
 
 
@@ -286,7 +305,7 @@ def _margin_polys(p, q, k, e):
     return (P, Q), [jw_crossing_poly(P, Q), gain, _stationary(P, P + k * Q)]
 
 
-def _margin_finish(P, Q, k, sigma, r_roots, gain_roots, stat_roots, stat) -> Margins:
+def _margin_finish(P, Q, k, sigma, r_roots, gain_roots, stat_roots) -> Margins:
     n = P.shape[-1] - 1
     dt = P.dtype
     inf = jnp.asarray(jnp.inf, dt)
@@ -325,7 +344,7 @@ def _margin_finish(P, Q, k, sigma, r_roots, gain_roots, stat_roots, stat) -> Mar
     xgc = jnp.where(a[i] < inf, x[i], jnp.nan)
     dm = jnp.min(jnp.where(ok & (dm_i < inf), dm_i, inf))
     c = P + k * Q
-    ms2, xms = _max_ratio(P, c, (P[0] / c[0]) ** 2, _real_positive(stat_roots), stat)
+    ms2, xms = _max_ratio(P, c, (P[0] / c[0]) ** 2, _real_positive(stat_roots))
     return Margins(gm, jnp.sqrt(xpc) * sigma, pm, jnp.sqrt(xgc) * sigma, dm, jnp.sqrt(ms2), jnp.sqrt(xms) * sigma)
 
 
@@ -345,7 +364,7 @@ def margins(p, q, k) -> Margins:
     :func:`~rtobjax.numerics.polyroots.max_stable_gain`."""
     e = scale_of(p + k * q)
     (P, Q), polys = _margin_polys(p, q, k, e)
-    return _margin_finish(P, Q, k, pow2(e, p.dtype), *_solve_all(polys), polys[2])
+    return _margin_finish(P, Q, k, pow2(e, p.dtype), *_solve_all(polys))
 
 
 def measures(nums, den, p, q, k) -> tuple[tuple[Response, ...], Margins]:
@@ -362,4 +381,4 @@ def measures(nums, den, p, q, k) -> tuple[tuple[Response, ...], Margins]:
     (P, Q), ps = _margin_polys(p, q, k, e)
     sol = _solve_all(polys + ps)
     out = tuple(_response_finish(r, sigma, *sol[2 * i : 2 * i + 2]) for i, r in enumerate(resp))
-    return out, _margin_finish(P, Q, k, sigma, *sol[2 * len(resp) :], ps[2])
+    return out, _margin_finish(P, Q, k, sigma, *sol[2 * len(resp) :])

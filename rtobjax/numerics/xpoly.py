@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-__all__ = ["conv", "polyval_d", "even_odd", "mag2", "sub", "deriv", "mag2_at", "trim"]
+__all__ = ["conv", "polyval_d", "polyval_d2", "even_odd", "mag2", "sub", "deriv", "mag2_at", "mag2_at2", "trim"]
 
 
 def conv(a, b):
@@ -70,6 +70,27 @@ def mag2_at(c, x):
     ve, de = polyval_d(e, x)
     vo, do = polyval_d(o, x)
     return ve * ve + x * vo * vo, 2 * ve * de + vo * vo + 2 * x * vo * do
+
+
+def polyval_d2(cs, x):
+    """Value, first and second derivative at real ``x`` of the ascending real polynomial ``cs``."""
+    v, d, d2 = cs[-1] + 0 * x, 0 * x, 0 * x
+    for c in cs[-2::-1]:
+        d2, d, v = d2 * x + 2 * d, d * x + v, v * x + c
+    return v, d, d2
+
+
+def mag2_at2(c, x):
+    """``|c(jw)|^2`` and its first two derivatives in ``x = w^2`` at ``x``, from
+    ``E(x)``, ``O(x)`` (``(E^2 + x O^2)'' = 2 E'^2 + 2 E E'' + 4 O O' + 2 x (O'^2 + O O'')``)."""
+    e, o = even_odd(c)
+    ve, de, d2e = polyval_d2(e, x)
+    vo, do, d2o = polyval_d2(o, x)
+    return (
+        ve * ve + x * vo * vo,
+        2 * ve * de + vo * vo + 2 * x * vo * do,
+        2 * (de * de + ve * d2e) + 4 * vo * do + 2 * x * (do * do + vo * d2o),
+    )
 
 
 def trim(a, rtol):
