@@ -72,10 +72,11 @@ RESIDUAL_RTOL = 1e-8
 #: Newton steps on every stationary point before the false-position refinement.
 #: Measured on the 200,000 points of `rtobjax bench frequency` against the
 #: previous rule (2 steps with the slope of the expanded polynomial): Ms
-#: came out higher at 2,877 of 149,695 stable points, by up to 1e-3, never
-#: lower by more than 6.4e-12; on 14 of those points checked against a
-#: dense numpy sweep refined by bounded optimisation the old rule was up to
-#: 4.1 % low (BENCHMARKS.md)
+#: came out higher at 7,472 of the 149,695 stable points (by more than
+#: 1e-12, up to 4.2 %), never lower by more than 6.4e-12. Against a dense
+#: numpy sweep refined by bounded optimisation, on 20 of those points: within
+#: 6e-11 at 18, 8e-4 and 3.5e-5 low at 2 (the old rule: up to 4.1 % low;
+#: BENCHMARKS.md, tests/test_frequency.py::FLAT_MS)
 NEWTON_STEPS = 5
 
 
