@@ -93,8 +93,8 @@ O_p + K O_q``; eliminating ``K`` leaves ``R(x) = O_p E_q - E_p O_q = 0``
 (degree <= n-1; ``w R(w^2) = Im(P conj Q)``), whose positive real roots give
 ``K = -Re(P conj Q) / |Q|^2`` (the roots of ``R``: the cubic in closed form,
 :func:`rtobjax.numerics.roots.cubic_roots`; higher degrees by
-:func:`raw_roots`, the Aberth iterates without the final stages). Each candidate ``(x, K)`` is polished by two
-Newton steps on the two equations (kept where they lower the residual) so
+:func:`raw_roots`, the Aberth iterates without the final stages). Each
+candidate ``(x, K)`` is polished by two Newton steps on the two equations (kept where they lower the residual) so
 that cancellation in ``R``'s coefficients does not limit the accuracy. The
 candidates are sorted, and one Routh-Hurwitz test
 (:func:`rtobjax.numerics.polynomial.routh_stable`) per interval decides it.
@@ -618,9 +618,9 @@ def raw_roots(c):
     step, no near-double-root step, no snapping of conjugate pairs (a real
     root keeps an imaginary part of the order of its rounding) and no sort.
     For callers that refine each candidate on their own condition and need
-    no order (:func:`jw_crossings`, :mod:`rtobjax.numerics.frequency`): at
-    about half the cost of :func:`roots` at degree 5-8. Not differentiated
-    (the coefficients pass through ``stop_gradient``)."""
+    no order (:func:`jw_crossings`, the stationary points of
+    :mod:`rtobjax.numerics.frequency`). Not differentiated (the coefficients
+    pass through ``stop_gradient``)."""
     return _raw_cv(lax.stop_gradient(_as_float(c)))
 
 
