@@ -94,9 +94,9 @@ O_p + K O_q``; eliminating ``K`` leaves ``R(x) = O_p E_q - E_p O_q = 0``
 ``K = -Re(P conj Q) / |Q|^2`` (the roots of ``R``: the cubic in closed form,
 :func:`rtobjax.numerics.roots.cubic_roots`; higher degrees by
 :func:`raw_roots`, the Aberth iterates without the final stages). Each
-candidate ``(x, K)`` is polished by two Newton steps on the two equations (kept where they lower the residual) so
-that cancellation in ``R``'s coefficients does not limit the accuracy. The
-candidates are sorted, and one Routh-Hurwitz test
+candidate ``(x, K)`` is polished by two Newton steps on the two equations
+(kept where they lower the residual) so that cancellation in ``R``'s
+coefficients does not limit the accuracy. The candidates are sorted, and one Routh-Hurwitz test
 (:func:`rtobjax.numerics.polynomial.routh_stable`) per interval decides it.
 """
 
