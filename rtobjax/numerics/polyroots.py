@@ -96,8 +96,9 @@ O_p + K O_q``; eliminating ``K`` leaves ``R(x) = O_p E_q - E_p O_q = 0``
 :func:`raw_roots`, the Aberth iterates without the final stages). Each
 candidate ``(x, K)`` is polished by two Newton steps on the two equations
 (kept where they lower the residual) so that cancellation in ``R``'s
-coefficients does not limit the accuracy. The candidates are sorted, and one Routh-Hurwitz test
-(:func:`rtobjax.numerics.polynomial.routh_stable`) per interval decides it.
+coefficients does not limit the accuracy. The candidates are sorted, and one
+Routh-Hurwitz test (:func:`rtobjax.numerics.polynomial.routh_stable`) per
+interval decides it.
 """
 
 from __future__ import annotations
