@@ -172,10 +172,11 @@ def _max_ratio(num, den, lim, found):
         take = (dg != 0) & (x1 > 0) & jnp.isfinite(f1) & (f1 >= f)
         x, f, g, dg = (jnp.where(take, u, v) for u, v in ((x1, x), (f1, f), (g1, g), (dg1, dg)))
     # the REFINE largest candidates after the Newton steps (in their order);
-    # then, as a root of a high-degree h near a sharp resonance can be off by
-    # more than Newton on the expanded h' mends: where f' changes sign from +
-    # to - across x (1 +- BRACKET), Illinois false position on the accurately
-    # formed f' (each value kept only where f rises)
+    # then, as a root of a high-degree stationary polynomial near a sharp
+    # resonance can lie outside the region where the Newton steps converge:
+    # where f' changes sign from + to - across x (1 +- BRACKET), Illinois
+    # false position on the accurately formed f' (each value kept only where
+    # f rises)
     fc = jnp.where(ok & jnp.isfinite(f), f, -jnp.inf)
     if fc.shape[0] > REFINE:
         pick, rest = [], fc
@@ -247,7 +248,8 @@ def _solve_all(polys):
     cut = min(len(a) for a in polys) + 1
     out = [None] * len(polys)
     short = [i for i, a in enumerate(polys) if len(a) <= cut]
-    for group in (short, [i for i, a in enumerate(polys) if len(a) > cut]):
+    long = [i for i, a in enumerate(polys) if len(a) > cut]
+    for group, solve in ((short, roots_of_rows), (long, raw_roots_of_rows)):
         if not group:
             continue
         m = max(len(polys[i]) for i in group)
@@ -255,7 +257,6 @@ def _solve_all(polys):
             jnp.stack([jnp.asarray(v) for v in ([0.0 * polys[i][0]] * (m - len(polys[i])) + list(polys[i]))][::-1])
             for i in group
         ]
-        solve = roots_of_rows if group is short else raw_roots_of_rows
         re, im = solve(lax.stop_gradient(jnp.stack(rows)))
         for j, i in enumerate(group):
             out[i] = (re[j], im[j])

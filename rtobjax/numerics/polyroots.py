@@ -278,6 +278,13 @@ def _aberth(pr, pi, dr, di, sr, si):
     return (pr * gr + pi * gi) * inv, (pi * gr - pr * gi) * inv
 
 
+def _slot(k, act, m, re, im):
+    """Root slot ``k`` of the output: the iterate ``(re, im)`` for the ``act``
+    active slots, then ``m`` exact zeros, then ``+inf`` (leading zeros)."""
+    zero = jnp.zeros((), re.dtype)
+    return jnp.where(k < act, re, jnp.where(k < act + m, zero, jnp.inf)), jnp.where(k < act, im, zero)
+
+
 def _solve(c, iters, finish=True):
     """All roots of the polynomials ``c`` ((n+1, ...) descending, a batch in the
     trailing axes: every operation is elementwise over them): (re, im), each
@@ -395,9 +402,8 @@ def _solve(c, iters, finish=True):
     zr, zi = list(z[0]), list(z[1])
     if not finish:
         rho = _pow2(top, dt)
-        re = [jnp.where(k < act, zr[k] * rho, jnp.where(k < act + m, zero, jnp.inf)) for k in range(n)]
-        im = [jnp.where(k < act, zi[k] * rho, zero) for k in range(n)]
-        out = _fused(re + im)
+        re, im = zip(*(_slot(k, act, m, zr[k] * rho, zi[k] * rho) for k in range(n)))
+        out = _fused(list(re) + list(im))
         return jnp.stack(out[:n]), jnp.stack(out[n:])
     # C'. near-double roots: two iterates closing in on two roots much closer to each
     # other than to the rest converge only linearly. For an isolated close pair (the
@@ -463,8 +469,9 @@ def _solve(c, iters, finish=True):
         snap = best <= tau2
         xr = jnp.where(snap, 0.5 * (zr[k] + pr_), zr[k]) * rho
         xi = jnp.where(snap, 0.5 * (zi[k] - pi_), zi[k]) * rho
-        re.append(jnp.where(k < act, xr, jnp.where(k < act + m, zero, jnp.inf)))
-        im.append(jnp.where(k < act, xi, zero))
+        xr, xi = _slot(k, act, m, xr, xi)
+        re.append(xr)
+        im.append(xi)
     # F. sort: descending real part, then descending imaginary part
     layers = _batcher_layers(n)
     for li, layer in enumerate(layers):
@@ -519,21 +526,23 @@ def _blocked(x, block, finish=True):
     return lax.fori_loop(0, -(-n // block), body, out)
 
 
-def _point_solver(finish):
-    """:func:`_point` as a ``custom_vmap``: batched, the blocked column solver."""
-    one = functools.partial(_point, finish=finish)
+def _solver(one, finish):
+    """``one`` (the solver on one point's coefficients: (n+1,), or (m, n+1)
+    rows) as a ``custom_vmap``: batched, every point's rows are solved as one
+    batch by the blocked column solver."""
     cv = jax.custom_batching.custom_vmap(one)
 
     @cv.def_vmap
     def _vmap(axis_size, in_batched, c):
         if not in_batched[0]:
             return one(c), (False, False)
-        return _blocked(c, _BLOCK, finish), (True, True)
+        re, im = _blocked(c.reshape((-1, c.shape[-1])), _BLOCK, finish)
+        return (re.reshape(c.shape[:-1] + (-1,)), im.reshape(c.shape[:-1] + (-1,))), (True, True)
 
     return cv
 
 
-_point_cv, _raw_cv = _point_solver(True), _point_solver(False)
+_point_cv, _raw_cv = (_solver(functools.partial(_point, finish=f), f) for f in (True, False))
 
 
 @jax.custom_jvp
@@ -578,23 +587,7 @@ def _roots_jvp(primals, tangents):
     return (re, im), (dre, jnp.where(im == 0, 0, dim))
 
 
-def _rows_solver(finish):
-    """:func:`_blocked` on the rows of ``c`` ((m, n+1)) as a ``custom_vmap``:
-    batched, every point's rows are solved as one batch."""
-    rows = functools.partial(_blocked, block=_BLOCK, finish=finish)
-    cv = jax.custom_batching.custom_vmap(rows)
-
-    @cv.def_vmap
-    def _vmap(axis_size, in_batched, c):
-        if not in_batched[0]:
-            return rows(c), (False, False)
-        re, im = rows(c.reshape((-1, c.shape[-1])))
-        return (re.reshape(c.shape[:-1] + (-1,)), im.reshape(c.shape[:-1] + (-1,))), (True, True)
-
-    return cv
-
-
-_rows_cv, _raw_rows_cv = _rows_solver(True), _rows_solver(False)
+_rows_cv, _raw_rows_cv = (_solver(functools.partial(_blocked, block=_BLOCK, finish=f), f) for f in (True, False))
 
 
 @jax.custom_jvp
