@@ -211,6 +211,38 @@ def test_raw_roots_against_mpmath(rows):
         assert scaled_error(cs[-1][1:], fin, mp_roots(cs[-1][1:])[0]) <= 1.0
 
 
+#: degree 8, four real roots within 1.6 % near -105 (plus two conjugate pairs):
+#: the ITERATIONS[8] = 16 sweeps leave this cluster 116x outside the accuracy
+#: target (a conjugate pair where two real roots are); 20 sweeps meet it
+CLUSTER8 = [
+    0.00048357137968815464,
+    0.21479236223898865,
+    30.141037535772792,
+    296.4523597140584,
+    -227372.94731836335,
+    1480570.2477963613,
+    3407540226.227851,
+    271150973124.2576,
+    6724574670201.266,
+]
+
+
+def test_tight_cluster_gets_more_sweeps():
+    """A point still not converged after ITERATIONS[n] sweeps gets more, alone
+    (one point), and among 1023 random polynomials (a batch of PAD rows: the
+    gathered-stragglers path); the other points' roots are unchanged by it."""
+    c = np.array(CLUSTER8)
+    ref, _ = mp_roots(c)
+    re, im = jax.jit(pr.roots)(jnp.asarray(c))
+    assert scaled_error(c, np.asarray(re) + 1j * np.asarray(im), ref) <= 1.0
+    rng = np.random.default_rng(12)
+    others = np.array([random_poly(rng, 8) for _ in range(PAD - 1)])
+    z = solve(np.vstack([others[:500], c, others[500:]]))
+    assert scaled_error(c, z[500], ref) <= 1.0
+    check_structure(z[500])
+    np.testing.assert_array_equal(np.delete(z, 500, axis=0), solve(np.vstack([others, others[:1]]))[:-1])
+
+
 def test_wide_span_quartic():
     r = np.array([-5.8e7, -2.37, -0.825, -1.1e-6])
     z = solve([np.poly(r) * 7.2e-4])[0]

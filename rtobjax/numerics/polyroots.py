@@ -45,6 +45,11 @@ polynomial zeros by means of Aberth's method", Numer. Algorithms 13, 1996):
    sweeps run only on the points with a root not yet frozen, gathered, when
    they are at most 1/8 of the batch (else on all of it): frozen roots never
    move, so every point gets the same sweeps, and the same roots, either way.
+   Points still not frozen after that (tight clusters, e.g. four real roots
+   within 1.6 %) get up to ``2 n`` more sweeps, two at a time until every
+   root is frozen: gathered again (at most 1/8 of the batch, the first ones
+   where there are more), or all points of a batch below ``_COMPACT_MIN``
+   points; a batch whose points all converged skips this stage.
 5. Polish. One more Aberth step for every root, unfrozen, and the error
    bound ``b = eps sum|a_k||z|^k / |p'(z)|`` (first-order bound for
    coefficient perturbations of one ulp; Higham, Accuracy and Stability of
@@ -157,6 +162,12 @@ _CUT_PAIRS = 11
 _LATE_SWEEPS = 6
 _COMPACT = 8
 _COMPACT_MIN = 1024
+#: most sweeps after ``ITERATIONS[n]``, ``_EXTRA * n``, for points with a root
+#: still not frozen (the gathered late points, and batches below _COMPACT_MIN
+#: points): a cluster of four real roots within 1.6 % (degree 8,
+#: tests/test_polyroots.py) needs 20 sweeps where 16 meet the target on random
+#: polynomials
+_EXTRA = 2
 
 
 def _times_pow2(x, k):
@@ -380,6 +391,20 @@ def _solve(c, iters, finish=True):
         z = lax.fori_loop(0, count // 2, two_sweeps, z)
         return tuple(tuple(x) for x in sweep(*z, hc=hc)) if count % 2 else z
 
+    def more_sweeps(z, hc=hc):
+        # stragglers (clusters of close roots converge linearly): two more sweeps
+        # at a time while a root is not frozen, at most _EXTRA * n in all;
+        # a batch where every root is frozen leaves at once, unchanged
+        def unfrozen(state):
+            i, z = state
+            return (i < _EXTRA * n) & ~functools.reduce(jnp.logical_and, z[2]).all()
+
+        def two_sweeps(state):
+            i, z = state
+            return i + 2, tuple(tuple(x) for x in sweep(*sweep(*z, hc=hc), hc=hc))
+
+        return lax.while_loop(unfrozen, two_sweeps, (0, z))[1]
+
     z = (tuple(zr), tuple(zi), tuple(fr))
     batch = c.shape[1:]
     first = iters - _LATE_SWEEPS
@@ -397,8 +422,18 @@ def _solve(c, iters, finish=True):
             return jax.tree.map(lambda x, v: x.at[idx].set(v), z, sub)
 
         z = lax.cond(late.sum() <= few_max, few, functools.partial(sweeps, _LATE_SWEEPS), z)
+        # the stragglers (at most 1/_COMPACT of the batch, the first ones where
+        # there are more), gathered again for more_sweeps
+        late = ~functools.reduce(jnp.logical_and, z[2])
+
+        def stragglers(z):
+            (idx,) = jnp.nonzero(late, size=few_max, fill_value=0)
+            sub = more_sweeps(jax.tree.map(lambda x: x[idx], z), hc=[h[idx] for h in hc])
+            return jax.tree.map(lambda x, v: x.at[idx].set(v), z, sub)
+
+        z = lax.cond(late.any(), stragglers, lambda z: z, z)
     else:
-        z = sweeps(iters, z)
+        z = more_sweeps(sweeps(iters, z))
     zr, zi = list(z[0]), list(z[1])
     if not finish:
         rho = _pow2(top, dt)
