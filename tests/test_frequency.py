@@ -332,25 +332,31 @@ def test_analysis_frequency_stays_the_function():
 
 
 #: points of `rtobjax bench frequency`'s set (hard environment, J_n = J)
-#: with a flat sensitivity peak (Ms 1.0-1.07, g_d near 10 rad/s): with 2
-#: Newton steps on the slope of the expanded stationary polynomial, Ms came
-#: out 2.5-4.1 % low at these; the accurately formed Newton steps of
-#: rtobjax.numerics.frequency bring them to <= 6e-11
+#: with a low sensitivity peak (Ms 1.00004-1.07, g_d near 10 rad/s) that
+#: earlier rules got wrong:
+#: - flat peaks: with 2 Newton steps on the slope of the expanded stationary
+#:   polynomial, Ms came out 2.5-4.1 % low at the first three; at the fourth
+#:   no root of that polynomial lies near the maximum (8e-4 low until the
+#:   grid candidate of rtobjax.numerics.frequency._max_ratio);
+#: - peaks of a closed-loop pole of damping 0.013-0.015 near a zero of |S|'s
+#:   numerator: the polynomial's root lies a half-width from the maximum,
+#:   out of reach of Newton and of a fixed 1 % bracket (1.3 %, 1.5 % and
+#:   1.7e-5 low until the widening bracket and the bisection steps)
 FLAT_MS = [
     dict(J=0.0003145444307733931, g_d=10.805689157242021, g_r=153.2329192884139, K_p=23.74702973655951),
     dict(J=0.00041358855170499945, g_d=10.953705315353515, g_r=489.7022549681168, K_p=12.437382889434776),
     dict(J=0.001653860093994415, g_d=14.479890576706442, g_r=289.70010667622205, K_p=0.5916157817764132),
+    dict(J=0.00042661909086860294, g_d=10.060239463821192, g_r=29.582501727301526, K_p=9.639398114994892),
+    dict(J=0.00019878667081960974, g_d=10.16527961584104, g_r=36.46184073324645, K_p=121.16401447933254),
+    dict(J=0.00021421639703801527, g_d=11.20289711584543, g_r=41.92368659191907, K_p=116.53496075976399),
+    dict(J=0.00016224480190636615, g_d=10.440521697840172, g_r=46.245446894336865, K_p=0.35516209545914396),
 ]
-#: a known limit: here Ms is still 8e-4 low (no stationary point of the
-#: polynomial condition lies near the flat maximum at 1.0036); bounded so
-#: that a change is seen
-FLAT_MS_LOW = dict(J=0.00042661909086860294, g_d=10.060239463821192, g_r=29.582501727301526, K_p=9.639398114994892)
 
 
 def test_flat_sensitivity_peaks_against_a_refined_dense_sweep():
     loop = rtobjax.get_loop("rigid")
     errs = []
-    for kw in [*FLAT_MS, FLAT_MS_LOW]:
+    for kw in FLAT_MS:
         p = loop.params("hard", **kw)
         got = float(rtobjax.frequency(p, loop)["sensitivity_peak"])
         A0, u, v = _loop_ss(loop, p)
@@ -358,5 +364,4 @@ def test_flat_sensitivity_peaks_against_a_refined_dense_sweep():
         ms, _w = _refined_max(lambda w, A0=A0, u=u, v=v: 1 / np.abs(1 + _freq_resp(A0, u, v, 0.0, w)), poles)
         assert got <= ms * (1 + 1e-12), (kw, got, ms)  # a value of |S| on the axis, never above its maximum
         errs.append(float(_rel(got, ms)))
-    assert max(errs[:-1]) <= 1e-9, errs
-    assert errs[-1] <= 1e-3, errs
+    assert max(errs) <= 1e-9, errs

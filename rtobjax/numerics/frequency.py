@@ -16,6 +16,11 @@ a frequency grid that could step over a narrow peak:
   :func:`~rtobjax.numerics.polyroots.jw_crossings` (degree n - 1);
 - ``|L| = 1``: ``K^2 |Q|^2 - |P|^2 = 0`` (degree n).
 
+Maxima also take one candidate from a coarse log grid of ``w`` (see
+``GRID``): it only adds a point of the axis, so it can raise a maximum the
+stationary points missed (a flat one, whose condition's coefficients
+cancel), never replace them.
+
 Level crossings take the roots with ``|Im x| <= REAL_TOL Re x``, polish each
 by two Newton steps and keep it only when the condition's residual is
 within ``RESIDUAL_RTOL`` of its rounding scale (a near-real complex pair, a
@@ -41,6 +46,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from .bits import pow2
@@ -61,6 +67,13 @@ TRIM_RTOL = 1e-12
 #: false-position steps that refine a maximum inside it (see _max_ratio)
 BRACKET = 1e-2
 ILLINOIS_STEPS = 12
+#: the bracket widens by doubling up to BRACKET 2^(EXPAND - 1) (32 %) until f'
+#: changes sign (see _max_ratio)
+EXPAND = 6
+#: geometric bisections before the false-position steps: across a bracket
+#: that holds a resonance, f' is far from linear and false position alone
+#: stalls (Ms 1.7e-5 low at one point of the bench's set with 12 steps)
+BISECT_STEPS = 4
 #: stationary points refined by false position: the largest after the Newton
 #: steps. A maximum whose value Newton left low (a sharp resonance) can rank
 #: below another of nearly equal height: with 1 candidate, 1 point in 200,000
@@ -78,6 +91,14 @@ RESIDUAL_RTOL = 1e-8
 #: 6e-11 at 18, 8e-4 and 3.5e-5 low at 2 (the old rule: up to 4.1 % low;
 #: BENCHMARKS.md, tests/test_frequency.py::FLAT_MS)
 NEWTON_STEPS = 5
+#: one more candidate for every maximum: the largest of f on GRID points of
+#: ``w / sigma`` log-spaced over ``10^-GRID_DECADES .. 10^GRID_DECADES``,
+#: refined like the stationary points with its two grid neighbours as the
+#: false-position bracket. It catches a flat maximum (Ms 1.0036 at g_d = 10)
+#: near which the stationary polynomial, whose coefficients cancel there, has
+#: no root; a narrow peak the grid steps over is still a stationary point
+GRID = 49
+GRID_DECADES = 4.0
 
 
 class Response(NamedTuple):
@@ -147,10 +168,13 @@ def _max_ratio(num, den, lim, found):
     ``NEWTON_STEPS`` Newton steps on ``g = A' B - A B'`` with ``g' = A'' B -
     A B''``, both formed from the even and odd parts (not from the expanded
     polynomial, whose coefficients cancel near a sharp resonance or a flat
-    peak), a step kept only where it raises ``f``. All candidates are
-    handled as one (m,) array (one program for all of them, not m unrolled
-    copies: the compile time); the largest are then refined by false
-    position (below)."""
+    peak), a step kept only where it raises ``f``; the largest of ``f`` on
+    the ``GRID`` points is one more candidate. All candidates are handled as
+    one (m,) array (one program for all of them, not m unrolled copies: the
+    compile time); the ``REFINE`` largest are then refined inside a bracket
+    where ``f'`` changes sign (widened by doubling, ``EXPAND``) by
+    ``BISECT_STEPS`` geometric bisections and ``ILLINOIS_STEPS`` steps of
+    false position (below)."""
     x, ok = found
 
     def f_at(x):
@@ -165,19 +189,23 @@ def _max_ratio(num, den, lim, found):
 
     f0 = f_at(0.0 * num[0])[0]
     f0 = jnp.where(jnp.isfinite(f0), f0, -jnp.inf)
+    xg = jnp.asarray(np.logspace(-2 * GRID_DECADES, 2 * GRID_DECADES, GRID), num.dtype)
+    fg = f_at(xg)[0]
+    j = jnp.argmax(jnp.where(jnp.isfinite(fg), fg, -jnp.inf))
+    grid_lo, grid_hi = xg[jnp.maximum(j - 1, 0)], xg[jnp.minimum(j + 1, GRID - 1)]
+    x, ok = jnp.append(x, xg[j]), jnp.append(ok, jnp.isfinite(fg[j]))
     f, g, dg = fg_at(x)
     for _ in range(NEWTON_STEPS):
         x1 = x - g / jnp.where(dg != 0, dg, 1.0)
         f1, g1, dg1 = fg_at(x1)
         take = (dg != 0) & (x1 > 0) & jnp.isfinite(f1) & (f1 >= f)
         x, f, g, dg = (jnp.where(take, u, v) for u, v in ((x1, x), (f1, f), (g1, g), (dg1, dg)))
-    # the REFINE largest candidates after the Newton steps (in their order);
-    # then, as a root of a high-degree stationary polynomial near a sharp
-    # resonance can lie outside the region where the Newton steps converge:
-    # where f' changes sign from + to - across x (1 +- BRACKET), Illinois
-    # false position on the accurately formed f' (each value kept only where
-    # f rises)
+    # the REFINE largest candidates after the Newton steps (in their order),
+    # refined where f' changes sign from + to - across their bracket (below)
+    # by bisection and Illinois false position on the accurately formed f'
+    # (each value kept only where f rises)
     fc = jnp.where(ok & jnp.isfinite(f), f, -jnp.inf)
+    is_grid = jnp.arange(fc.shape[0]) == fc.shape[0] - 1
     if fc.shape[0] > REFINE:
         pick, rest = [], fc
         for _ in range(REFINE):
@@ -185,16 +213,35 @@ def _max_ratio(num, den, lim, found):
             pick.append(j)
             rest = jnp.where(jnp.arange(fc.shape[0]) == j, -jnp.inf, rest)
         idx = jnp.sort(jnp.stack(pick))
-        x, fc = x[idx], fc[idx]
+        x, fc, g, is_grid = x[idx], fc[idx], g[idx], is_grid[idx]
     f, use = fc, fc > -jnp.inf
-    lo, hi = x * (1 - BRACKET), x * (1 + BRACKET)
+    # the bracket of a stationary point: where f rises at x (g > 0), from the
+    # last of x (1 + BRACKET 2^k), k = 0, 1, ..., with g > 0 to the first with
+    # g < 0 (x (1 - BRACKET) where that is k = 0, the symmetric bracket);
+    # where it falls, the same to the left. A
+    # root of the stationary polynomial can lie a resonance's half-width from
+    # the maximum (a closed-loop pole of damping 0.013 near a zero of |S|'s
+    # numerator: the polynomial's coefficients cancel there), out of Newton's
+    # reach; the grid candidate's bracket is its two grid neighbours
+    ks = BRACKET * 2.0 ** np.arange(EXPAND)
+    rising = g > 0
+    side = jnp.where(rising, 1.0, -1.0)
+    xs = x[None, :] * (1 + side[None, :] * ks[:, None])  # (EXPAND, m)
+    gs = f_at(xs)[1]
+    cross = jnp.where(rising, gs < 0, gs > 0)
+    k = jnp.argmax(cross, axis=0)
+    far = jnp.take_along_axis(xs, k[None, :], 0)[0]
+    near = jnp.where(k > 0, jnp.take_along_axis(xs, jnp.maximum(k - 1, 0)[None, :], 0)[0], x * (1 - side * BRACKET))
+    lo = jnp.where(is_grid, grid_lo, jnp.where(rising, near, far))
+    hi = jnp.where(is_grid, grid_hi, jnp.where(rising, far, near))
     glo, ghi = f_at(lo)[1], f_at(hi)[1]
     inside = (glo > 0) & (ghi < 0)
 
-    def step(_, c):
+    def step(i, c):
         lo, hi, glo, ghi, x, f = c
         xm = (lo * ghi - hi * glo) / jnp.where(ghi != glo, ghi - glo, 1.0)
         xm = jnp.clip(xm, jnp.minimum(lo, hi), jnp.maximum(lo, hi))
+        xm = jnp.where(i < BISECT_STEPS, jnp.sqrt(lo * hi), xm)
         fm, gm = f_at(xm)
         right = gm < 0  # the maximum lies left of xm
         hi, ghi, glo = jnp.where(right, xm, hi), jnp.where(right, gm, ghi), jnp.where(right, 0.5 * glo, glo)
@@ -202,7 +249,7 @@ def _max_ratio(num, den, lim, found):
         take = use & inside & jnp.isfinite(fm) & (fm > f)
         return lo, hi, glo, ghi, jnp.where(take, xm, x), jnp.where(take, fm, f)
 
-    x, f = lax.fori_loop(0, ILLINOIS_STEPS, step, (lo, hi, glo, ghi, x, f))[4:]
+    x, f = lax.fori_loop(0, BISECT_STEPS + ILLINOIS_STEPS, step, (lo, hi, glo, ghi, x, f))[4:]
     # the first largest refined candidate, taken where it beats f(0) (ties keep 0)
     i = jnp.argmax(f)
     best = jnp.where(f[i] > f0, f[i], f0)
