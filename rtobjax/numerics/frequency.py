@@ -189,11 +189,17 @@ def _max_ratio(num, den, lim, found):
 
     f0 = f_at(0.0 * num[0])[0]
     f0 = jnp.where(jnp.isfinite(f0), f0, -jnp.inf)
-    xg = jnp.asarray(np.logspace(-2 * GRID_DECADES, 2 * GRID_DECADES, GRID), num.dtype)
-    fg = f_at(xg)[0]
-    j = jnp.argmax(jnp.where(jnp.isfinite(fg), fg, -jnp.inf))
-    grid_lo, grid_hi = xg[jnp.maximum(j - 1, 0)], xg[jnp.minimum(j + 1, GRID - 1)]
-    x, ok = jnp.append(x, xg[j]), jnp.append(ok, jnp.isfinite(fg[j]))
+    xg = np.logspace(-2 * GRID_DECADES, 2 * GRID_DECADES, GRID)
+    fg = f_at(jnp.asarray(xg, num.dtype))[0]
+    fg = jnp.where(jnp.isfinite(fg), fg, -jnp.inf)
+    # the first largest grid value, by selects (a gather is slow under vmap)
+    best_g, x_g = fg[0], jnp.full_like(fg[0], xg[0])
+    for i in range(1, GRID):
+        up = fg[i] > best_g
+        best_g, x_g = jnp.where(up, fg[i], best_g), jnp.where(up, xg[i], x_g)
+    step_g = float(xg[1] / xg[0])
+    grid_lo, grid_hi = x_g / step_g, x_g * step_g
+    x, ok = jnp.append(x, x_g), jnp.append(ok, best_g > -jnp.inf)
     f, g, dg = fg_at(x)
     for _ in range(NEWTON_STEPS):
         x1 = x - g / jnp.where(dg != 0, dg, 1.0)
@@ -223,15 +229,16 @@ def _max_ratio(num, den, lim, found):
     # the maximum (a closed-loop pole of damping 0.013 near a zero of |S|'s
     # numerator: the polynomial's coefficients cancel there), out of Newton's
     # reach; the grid candidate's bracket is its two grid neighbours
-    ks = BRACKET * 2.0 ** np.arange(EXPAND)
     rising = g > 0
     side = jnp.where(rising, 1.0, -1.0)
-    xs = x[None, :] * (1 + side[None, :] * ks[:, None])  # (EXPAND, m)
-    gs = f_at(xs)[1]
-    cross = jnp.where(rising, gs < 0, gs > 0)
-    k = jnp.argmax(cross, axis=0)
-    far = jnp.take_along_axis(xs, k[None, :], 0)[0]
-    near = jnp.where(k > 0, jnp.take_along_axis(xs, jnp.maximum(k - 1, 0)[None, :], 0)[0], x * (1 - side * BRACKET))
+    xs = [x * (1 + side * (BRACKET * 2.0**k)) for k in range(EXPAND)]
+    gs = f_at(jnp.stack(xs))[1]
+    far, near = xs[0], x * (1 - side * BRACKET)  # no sign change: the symmetric bracket
+    for k in range(EXPAND - 1, 0, -1):
+        cross = jnp.where(rising, gs[k] < 0, gs[k] > 0)
+        far, near = jnp.where(cross, xs[k], far), jnp.where(cross, xs[k - 1], near)
+    cross = jnp.where(rising, gs[0] < 0, gs[0] > 0)
+    far, near = jnp.where(cross, xs[0], far), jnp.where(cross, x * (1 - side * BRACKET), near)
     lo = jnp.where(is_grid, grid_lo, jnp.where(rising, near, far))
     hi = jnp.where(is_grid, grid_hi, jnp.where(rising, far, near))
     glo, ghi = f_at(lo)[1], f_at(hi)[1]

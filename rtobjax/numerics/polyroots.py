@@ -47,9 +47,10 @@ polynomial zeros by means of Aberth's method", Numer. Algorithms 13, 1996):
    move, so every point gets the same sweeps, and the same roots, either way.
    Points still not frozen after that (tight clusters, e.g. four real roots
    within 1.6 %) get up to ``2 n`` more sweeps, two at a time until every
-   root is frozen: gathered again (at most 1/8 of the batch, the first ones
+   root is frozen: gathered again (at most 1/64 of the batch, the first ones
    where there are more), or all points of a batch below ``_COMPACT_MIN``
-   points; a batch whose points all converged skips this stage.
+   points; a batch whose points all converged skips this stage. Not for
+   :func:`raw_roots`, whose callers refine each root on its own condition.
 5. Polish. One more Aberth step for every root, unfrozen, and the error
    bound ``b = eps sum|a_k||z|^k / |p'(z)|`` (first-order bound for
    coefficient perturbations of one ulp; Higham, Accuracy and Stability of
@@ -168,6 +169,8 @@ _COMPACT_MIN = 1024
 #: tests/test_polyroots.py) needs 20 sweeps where 16 meet the target on random
 #: polynomials
 _EXTRA = 2
+#: at most 1/_STRAGGLERS of a batch gets those sweeps (the first ones)
+_STRAGGLERS = 64
 
 
 def _times_pow2(x, k):
@@ -422,18 +425,20 @@ def _solve(c, iters, finish=True):
             return jax.tree.map(lambda x, v: x.at[idx].set(v), z, sub)
 
         z = lax.cond(late.sum() <= few_max, few, functools.partial(sweeps, _LATE_SWEEPS), z)
-        # the stragglers (at most 1/_COMPACT of the batch, the first ones where
-        # there are more), gathered again for more_sweeps
-        late = ~functools.reduce(jnp.logical_and, z[2])
+        if finish:
+            # the stragglers (at most 1/_STRAGGLERS of the batch, the first ones
+            # where there are more), gathered again for more_sweeps
+            late = ~functools.reduce(jnp.logical_and, z[2])
 
-        def stragglers(z):
-            (idx,) = jnp.nonzero(late, size=few_max, fill_value=0)
-            sub = more_sweeps(jax.tree.map(lambda x: x[idx], z), hc=[h[idx] for h in hc])
-            return jax.tree.map(lambda x, v: x.at[idx].set(v), z, sub)
+            def stragglers(z):
+                (idx,) = jnp.nonzero(late, size=max(batch[0] // _STRAGGLERS, 1), fill_value=0)
+                sub = more_sweeps(jax.tree.map(lambda x: x[idx], z), hc=[h[idx] for h in hc])
+                return jax.tree.map(lambda x, v: x.at[idx].set(v), z, sub)
 
-        z = lax.cond(late.any(), stragglers, lambda z: z, z)
+            z = lax.cond(late.any(), stragglers, lambda z: z, z)
     else:
-        z = more_sweeps(sweeps(iters, z))
+        z = sweeps(iters, z)
+        z = more_sweeps(z) if finish else z
     zr, zi = list(z[0]), list(z[1])
     if not finish:
         rho = _pow2(top, dt)
