@@ -47,7 +47,7 @@ polynomial zeros by means of Aberth's method", Numer. Algorithms 13, 1996):
    move, so every point gets the same sweeps, and the same roots, either way.
    Points still not frozen after that (tight clusters, e.g. four real roots
    within 1.6 %) get up to ``2 n`` more sweeps, two at a time until every
-   root is frozen: gathered again (at most 1/64 of the batch, the first ones
+   root is frozen: gathered again (at most 1/8 of the batch, the first ones
    where there are more), or all points of a batch below ``_COMPACT_MIN``
    points; a batch whose points all converged skips this stage. Not for
    :func:`raw_roots`, whose callers refine each root on its own condition.
@@ -170,7 +170,7 @@ _COMPACT_MIN = 1024
 #: polynomials
 _EXTRA = 2
 #: at most 1/_STRAGGLERS of a batch gets those sweeps (the first ones)
-_STRAGGLERS = 64
+_STRAGGLERS = 8
 
 
 def _times_pow2(x, k):
