@@ -224,11 +224,11 @@ def _max_ratio(num, den, lim, found):
     # the bracket of a stationary point: where f rises at x (g > 0), from the
     # last of x (1 + BRACKET 2^k), k = 0, 1, ..., with g > 0 to the first with
     # g < 0 (x (1 - BRACKET) where that is k = 0, the symmetric bracket);
-    # where it falls, the same to the left. A
-    # root of the stationary polynomial can lie a resonance's half-width from
-    # the maximum (a closed-loop pole of damping 0.013 near a zero of |S|'s
-    # numerator: the polynomial's coefficients cancel there), out of Newton's
-    # reach; the grid candidate's bracket is its two grid neighbours
+    # where it falls, the same to the left. A root of the stationary
+    # polynomial can lie a resonance's half-width from the maximum (a
+    # closed-loop pole of damping 0.013 near a zero of |S|'s numerator: the
+    # polynomial's coefficients cancel there), out of Newton's reach. The
+    # grid candidate's bracket is its two grid neighbours
     rising = g > 0
     side = jnp.where(rising, 1.0, -1.0)
     xs = [x * (1 + side * (BRACKET * 2.0**k)) for k in range(EXPAND)]
