@@ -249,9 +249,10 @@ def test_peaks_against_a_refined_dense_sweep(case):
     assert max(worst.values()) <= RTOL, worst
     # Known limit: rigid_sensing's |S| condition has degree 14 in w^2, above the
     # root finder's tuned degree 12; at 1 of these 300 points (a pole pair with
-    # damping 0.0017 at 1893 rad/s, Ms = 1.0007) its stationary point is missed
-    # and Ms comes out 7e-4 low. Bounded here so that a change is seen.
-    assert len(sharp) <= 3 and max(sharp, default=0.0) <= 1e-3, sharp
+    # damping 0.0017 at 1893 rad/s, Ms = 1.0007) its stationary point is missed:
+    # Ms comes out 8.4e-6 low (7e-4 before the widening bracket of
+    # rtobjax.numerics.frequency._max_ratio). Bounded here so that a change is seen.
+    assert len(sharp) <= 1 and max(sharp, default=0.0) <= 2e-5, sharp
 
 
 def test_gain_margin_is_the_exact_gain_limit(case):
