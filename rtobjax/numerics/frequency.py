@@ -232,13 +232,12 @@ def _max_ratio(num, den, lim, found):
     rising = g > 0
     side = jnp.where(rising, 1.0, -1.0)
     xs = [x * (1 + side * (BRACKET * 2.0**k)) for k in range(EXPAND)]
+    before = [x * (1 - side * BRACKET)] + xs[:-1]  # each one's inner end
     gs = f_at(jnp.stack(xs))[1]
-    far, near = xs[0], x * (1 - side * BRACKET)  # no sign change: the symmetric bracket
-    for k in range(EXPAND - 1, 0, -1):
+    far, near = xs[0], before[0]  # no sign change: the symmetric bracket
+    for k in range(EXPAND - 1, -1, -1):
         cross = jnp.where(rising, gs[k] < 0, gs[k] > 0)
-        far, near = jnp.where(cross, xs[k], far), jnp.where(cross, xs[k - 1], near)
-    cross = jnp.where(rising, gs[0] < 0, gs[0] > 0)
-    far, near = jnp.where(cross, xs[0], far), jnp.where(cross, x * (1 - side * BRACKET), near)
+        far, near = jnp.where(cross, xs[k], far), jnp.where(cross, before[k], near)
     lo = jnp.where(is_grid, grid_lo, jnp.where(rising, near, far))
     hi = jnp.where(is_grid, grid_hi, jnp.where(rising, far, near))
     glo, ghi = f_at(lo)[1], f_at(hi)[1]

@@ -169,8 +169,6 @@ _COMPACT_MIN = 1024
 #: tests/test_polyroots.py) needs 20 sweeps where 16 meet the target on random
 #: polynomials
 _EXTRA = 2
-#: at most 1/_STRAGGLERS of a batch gets those sweeps (the first ones)
-_STRAGGLERS = 8
 
 
 def _times_pow2(x, k):
@@ -387,12 +385,15 @@ def _solve(c, iters, finish=True):
         out = _fused(zr + zi + fr)
         return out[:n], out[n : 2 * n], out[2 * n :]
 
-    def sweeps(count, z, hc=hc):
-        def two_sweeps(_, z):  # two per trip: the second writes the loop buffers in place
-            return tuple(tuple(x) for x in sweep(*sweep(*z, hc=hc), hc=hc))
+    def two_sweeps(z, hc):  # two per loop trip: the second writes the loop buffers in place
+        return tuple(tuple(x) for x in sweep(*sweep(*z, hc=hc), hc=hc))
 
-        z = lax.fori_loop(0, count // 2, two_sweeps, z)
+    def sweeps(count, z, hc=hc):
+        z = lax.fori_loop(0, count // 2, lambda _, z: two_sweeps(z, hc), z)
         return tuple(tuple(x) for x in sweep(*z, hc=hc)) if count % 2 else z
+
+    def late_points(z):  # points with a root not yet frozen
+        return ~functools.reduce(jnp.logical_and, z[2])
 
     def more_sweeps(z, hc=hc):
         # stragglers (clusters of close roots converge linearly): two more sweeps
@@ -400,13 +401,15 @@ def _solve(c, iters, finish=True):
         # a batch where every root is frozen leaves at once, unchanged
         def unfrozen(state):
             i, z = state
-            return (i < _EXTRA * n) & ~functools.reduce(jnp.logical_and, z[2]).all()
+            return (i < _EXTRA * n) & late_points(z).any()
 
-        def two_sweeps(state):
-            i, z = state
-            return i + 2, tuple(tuple(x) for x in sweep(*sweep(*z, hc=hc), hc=hc))
+        return lax.while_loop(unfrozen, lambda state: (state[0] + 2, two_sweeps(state[1], hc)), (0, z))[1]
 
-        return lax.while_loop(unfrozen, two_sweeps, (0, z))[1]
+    def on_gathered(late, size, run, z):
+        # `run` on the first `size` points where `late` (padded with point 0)
+        (idx,) = jnp.nonzero(late, size=size, fill_value=0)
+        sub = run(jax.tree.map(lambda x: x[idx], z), hc=[h[idx] for h in hc])
+        return jax.tree.map(lambda x, v: x.at[idx].set(v), z, sub)
 
     z = (tuple(zr), tuple(zi), tuple(fr))
     batch = c.shape[1:]
@@ -416,26 +419,15 @@ def _solve(c, iters, finish=True):
         # never move again); the rest, when they are at most 1/_COMPACT of the
         # batch, are gathered and swept on their own (else the whole batch is)
         z = sweeps(first, z)
-        late = ~functools.reduce(jnp.logical_and, z[2])
+        late = late_points(z)
         few_max = batch[0] // _COMPACT
-
-        def few(z):
-            (idx,) = jnp.nonzero(late, size=few_max, fill_value=0)
-            sub = sweeps(_LATE_SWEEPS, jax.tree.map(lambda x: x[idx], z), hc=[h[idx] for h in hc])
-            return jax.tree.map(lambda x, v: x.at[idx].set(v), z, sub)
-
+        few = functools.partial(on_gathered, late, few_max, functools.partial(sweeps, _LATE_SWEEPS))
         z = lax.cond(late.sum() <= few_max, few, functools.partial(sweeps, _LATE_SWEEPS), z)
         if finish:
-            # the stragglers (at most 1/_STRAGGLERS of the batch, the first ones
+            # the stragglers (at most 1/_COMPACT of the batch, the first ones
             # where there are more), gathered again for more_sweeps
-            late = ~functools.reduce(jnp.logical_and, z[2])
-
-            def stragglers(z):
-                (idx,) = jnp.nonzero(late, size=max(batch[0] // _STRAGGLERS, 1), fill_value=0)
-                sub = more_sweeps(jax.tree.map(lambda x: x[idx], z), hc=[h[idx] for h in hc])
-                return jax.tree.map(lambda x, v: x.at[idx].set(v), z, sub)
-
-            z = lax.cond(late.any(), stragglers, lambda z: z, z)
+            late = late_points(z)
+            z = lax.cond(late.any(), functools.partial(on_gathered, late, few_max, more_sweeps), lambda z: z, z)
     else:
         z = sweeps(iters, z)
         z = more_sweeps(z) if finish else z
