@@ -11,7 +11,8 @@ import os
 import tempfile
 
 os.environ.setdefault("MPLBACKEND", "Agg")
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", tempfile.mkdtemp(prefix="rtobjax-test-jax-cache-"))
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:  # (a setdefault would create a folder every run)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="rtobjax-test-jax-cache-")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 import jax  # noqa: E402

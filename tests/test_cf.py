@@ -64,11 +64,13 @@ def _cf_failures(path):
     return fails
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("name", list(CASES))
 def test_compliance_checker_cf_1_11_clean(atlases, name):
     assert _cf_failures(atlases[name]) == []
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("engine", ["h5netcdf", "netcdf4"])
 def test_xarray_root_labels_and_values(atlases, engine):
     xr = pytest.importorskip("xarray")
@@ -93,6 +95,7 @@ def test_xarray_root_labels_and_values(atlases, engine):
         assert ds.attrs["Conventions"] == "CF-1.11" and ds.attrs["title"] and ds.attrs["history"]
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("engine", ["h5netcdf", "netcdf4"])
 def test_xarray_trajectories_group(atlases, engine):
     xr = pytest.importorskip("xarray")
@@ -114,6 +117,7 @@ def test_xarray_trajectories_group(atlases, engine):
         np.testing.assert_allclose(g.tau_ext_hat.values[0], np.asarray(ref.tau_ext_hat)[::4], rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.heavy
 def test_ncdump_reads_the_atlas(atlases):
     exe = shutil.which("ncdump")
     if exe is None:

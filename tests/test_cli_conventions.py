@@ -76,6 +76,7 @@ def test_bad_choice_is_one_line_naming_the_option(tmp_path):
 # -------------------------------------------------------- simulate aliases
 
 
+@pytest.mark.heavy
 def test_simulate_aliases_and_wrote_on_stderr(tmp_path):
     base = ["simulate", "--preset", "soft", "--t-end", "0.05", "--n-steps", "50", "--quiet"]
     files = {}

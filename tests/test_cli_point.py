@@ -35,6 +35,7 @@ def _null_to_nan(v):
     return np.nan if v is None else (np.inf if v == "inf" else v)
 
 
+@pytest.mark.heavy
 def test_json_and_figure_from_an_atlas_match_the_atlas(files):
     d, sweep, atlas = files
     g = float(np.geomspace(100, 1000, 3)[1])
@@ -74,6 +75,7 @@ def test_json_and_figure_from_an_atlas_match_the_atlas(files):
     assert set(doc["metrics"]["time"]) >= {"overshoot", "settling_time", "iae"}
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize(
     "args, needles",
     [
@@ -97,6 +99,7 @@ def test_bad_where_is_one_line_and_writes_nothing(files, args, needles):
     assert not out.exists()
 
 
+@pytest.mark.heavy
 def test_no_output_and_missing_file(files):
     d, sweep, atlas = files
     one_line_error(*run_cli("point", str(sweep), "--where", "K_p=400")[::2], "-o POINT.png and/or --json")
@@ -104,6 +107,7 @@ def test_no_output_and_missing_file(files):
     assert not (d / "x.json").exists()
 
 
+@pytest.mark.heavy
 def test_guidelines_report_performance_on_a_frequency_atlas(files):
     """`rtobjax guidelines` on this atlas (stability + frequency): per slice the
     largest force bandwidth meeting the margins, against the atlas' own arrays."""

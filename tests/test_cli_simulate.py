@@ -85,6 +85,7 @@ def test_digital_and_nonlinear(tmp_path):
     )
 
 
+@pytest.mark.heavy
 def test_step_unstable_is_reported_and_recorded(tmp_path, capsys):
     # observers at 3e4 rad/s: the 0.5 ms grid needs 16 RK4 substeps
     # (h |lambda| <= 1, tests/test_nonlinear.py); capped at 4 the step is

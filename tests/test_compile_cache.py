@@ -9,6 +9,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pytest
 
 from rtobjax.cli import cache
 
@@ -102,6 +103,7 @@ def _kernel_files(folder: Path) -> set[str]:
     return {p.name for p in d.iterdir()} if d.exists() else set()
 
 
+@pytest.mark.heavy
 def test_second_run_loads_its_traced_kernel_and_a_damaged_entry_is_replaced(tmp_path):
     # the first run stores the engine's traced kernel (rtobjax.sweeping.kernel_store),
     # the second loads it; both atlases equal an in-process sweep that never
@@ -139,6 +141,7 @@ def _drop_jax_entries(folder: Path) -> None:
             p.unlink()
 
 
+@pytest.mark.heavy
 def test_a_kernel_served_by_jax_cache_is_compiled_afresh_and_stored(tmp_path):
     # XLA's CPU runtime serializes an executable it loaded from JAX's cache
     # without its compiled functions: a store entry made from one failed when

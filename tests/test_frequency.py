@@ -160,6 +160,7 @@ def test_stable_flag_equals_the_stability_group(case):
     assert not nan_where_unstable
 
 
+@pytest.mark.heavy
 def test_bandwidth_against_python_control(case):
     loop, p, out, ref, idx = case
     worst = {"force_bandwidth": 0.0, "estimate_bandwidth": 0.0}
@@ -184,6 +185,7 @@ def test_bandwidth_against_python_control(case):
     assert outside <= 0.01 * len(idx)
 
 
+@pytest.mark.heavy
 def test_margins_against_python_control(case):
     loop, p, out, ref, idx = case
     worst = {
@@ -221,7 +223,7 @@ def test_margins_against_python_control(case):
     assert max(worst.values()) <= RTOL, worst
 
 
-@pytest.mark.slow  # ~25 s; the peaks are checked against python-control by default
+@pytest.mark.slow  # ~25 s; the peaks are checked against python-control in the heavy tier (CI)
 def test_peaks_against_a_refined_dense_sweep(case):
     """Peak gains and the sensitivity peak against a 4000-point log grid over
     10 decades refined by bounded optimisation (:func:`_refined_max`), on
@@ -354,6 +356,7 @@ FLAT_MS = [
 ]
 
 
+@pytest.mark.heavy
 def test_flat_sensitivity_peaks_against_a_refined_dense_sweep():
     loop = rtobjax.get_loop("rigid")
     errs = []

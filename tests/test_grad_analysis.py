@@ -71,6 +71,7 @@ def _fd_all(loop, p, keys):
 
 # the generic path's derivative graphs take minutes to compile per loop (2
 # cores): the built-in loops other than rigid run with -m slow
+@pytest.mark.heavy
 @pytest.mark.parametrize(
     "loop_name", [n if n == "rigid" else pytest.param(n, marks=pytest.mark.slow) for n in sorted(r.LOOPS)]
 )
@@ -101,7 +102,7 @@ def test_grad_of_every_float_metric(loop_name):
 @pytest.mark.parametrize(
     "loop_name", [n if n == "rigid" else pytest.param(n, marks=pytest.mark.slow) for n in sorted(r.LOOPS)]
 )
-@pytest.mark.slow  # ~40 s of compile; the gradient of every float metric is checked by default
+@pytest.mark.slow  # ~40 s of compile; the gradient of every float metric is checked in the heavy tier (CI)
 def test_jacfwd_of_poles(loop_name):
     loop = r.get_loop(loop_name)
     rng = np.random.default_rng(7)

@@ -95,6 +95,7 @@ def _points(loop, n, seed):
 SLOW_CASES = {"two_inertia-digital", "rigid-nonlinear"}
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES else c for c in CASES])
 def test_grad_matches_finite_differences(case):
     loop_name, group, opts, n_points, mode = CASES[case]

@@ -165,7 +165,7 @@ def _filtered_points(n, seed=0):
     )
 
 
-# ~35 s of compile; the built-in loops are checked against numpy eigenvalues by default (above,
+# ~35 s of compile; the built-in loops are checked against numpy eigenvalues by default and in CI (above,
 # tests/test_two_inertia.py, tests/test_rigid_sensing.py)
 @pytest.mark.slow
 def test_eight_state_loop_against_numpy():
@@ -191,6 +191,7 @@ def test_eight_state_loop_tends_to_rigid():
     np.testing.assert_allclose(np.sort_complex(near), slow, rtol=1e-3)
 
 
+@pytest.mark.heavy
 def test_max_stable_gain_of_eight_state_loop_by_bisection():
     # the exact gain limit against a dense gain scan with numpy eigenvalues
     base = FILTERED8.params(preset="medium", K_p=1.0, J_n=0.0009, w_i=3000.0, w_v=2000.0)

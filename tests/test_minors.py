@@ -154,6 +154,7 @@ def _odd_loop(threshold):
     )
 
 
+@pytest.mark.heavy
 def test_a_point_off_the_pattern_is_flagged_not_wrong():
     loop = _odd_loop(threshold=1e7)
     assert not structure(loop).analytic  # jnp.maximum: checked per point

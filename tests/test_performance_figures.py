@@ -58,6 +58,7 @@ def _brute(a, j, k):
     return best, n0, bool(good[n0]), dominated, (max(bw[p] for p in nw) if nw else None), bw
 
 
+@pytest.mark.heavy
 def test_panels_against_brute_force(atlas):
     with rtobjax.open_atlas(atlas) as a:
         panels = pf.panel_performance(a, LIM)
@@ -90,6 +91,7 @@ def test_panels_against_brute_force(atlas):
             assert img.shape[0] > 300 and img.std() > 0.01
 
 
+@pytest.mark.heavy
 def test_bandwidth_claim_counts_from_the_datasets(atlas):
     with rtobjax.open_atlas(atlas) as a:
         c = next(c for c in guidelines([a]).claims if c.id == "bandwidth_below_gr")
@@ -104,6 +106,7 @@ def test_bandwidth_claim_counts_from_the_datasets(atlas):
     assert c.verdict == want
 
 
+@pytest.mark.heavy
 def test_guidelines_pareto_plot(atlas, tmp_path):
     out = tmp_path / "p.png"
     code, _, err = run_cli("guidelines", str(atlas), "-o", str(tmp_path / "g.md"), "--pareto-plot", str(out))

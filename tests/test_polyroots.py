@@ -135,6 +135,7 @@ def _mpmath_case_check(degrees, per_degree, seed):
     return worst
 
 
+@pytest.mark.heavy
 def test_roots_against_mpmath():
     _mpmath_case_check(FAST_DEGREES, 10, seed=1)
 
@@ -479,6 +480,7 @@ def _pairs_poly(rng, n_pairs, spread):
     return np.real(np.poly(np.concatenate([p, p.conj()]))), np.concatenate([p, p.conj()])
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("real", [False, True])
 def test_late_sweeps_on_gathered_points(monkeypatch, real):
     # the last _LATE_SWEEPS sweeps run on the points not yet converged,

@@ -246,6 +246,7 @@ def _run(readme_cmd: str, rule: Rule, scratch: Path, env: dict, timings: list) -
     return None
 
 
+@pytest.mark.heavy
 def test_readme_commands_run(tmp_path):
     cmds = readme_commands(README.read_text())
     missing = [c for c in cmds if c not in RULES]

@@ -369,6 +369,7 @@ def test_char_poly_against_polynomial_matrix_determinant(order):
 # ---- analyze against numpy -------------------------------------------------------
 
 
+@pytest.mark.heavy
 def test_analyze_against_numpy_eigenvalues():
     p = _points(100_000, seed=1)
     out = r.analyze(p, RIGID_SENSING)

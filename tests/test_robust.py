@@ -148,6 +148,7 @@ def _sampler(rng, n):
     return np.stack([K_env, B, J], -1)
 
 
+@pytest.mark.heavy
 def test_stable_probability_against_independent_monte_carlo(spec):
     """On 24 design points near the stability boundary, an independent Monte
     Carlo of 40,000 numpy eigenvalue draws lies inside rtobjax's 95 % Wilson

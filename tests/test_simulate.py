@@ -139,6 +139,7 @@ def test_bad_input():
         simulate(r.Params(), n_steps=100, decimate=0)
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("kw", [{}, {"T_s": 1e-3}])
 def test_worker_threads_do_not_change_results(kw):
     # blocks run on one thread per core; results must not depend on it, nor on

@@ -265,6 +265,7 @@ n_steps = 200
 
 
 # the 64-point chunks (~20 s: a compile per thread layout) run with -m slow
+@pytest.mark.heavy
 @pytest.mark.parametrize("chunk", [pytest.param(64, marks=pytest.mark.slow), 100000])
 def test_time_group_threads_and_blocks_match_time_metrics(chunk, monkeypatch):
     # the engine runs scan-bound sweeps on one thread per core and in

@@ -24,6 +24,7 @@ def test_systems_have_the_loop_names_and_close_to_the_loop(name):
     assert np.allclose(np.sort_complex(T.poles()), np.sort_complex(np.asarray(rtobjax.poles(p, loop))), rtol=1e-9)
 
 
+@pytest.mark.heavy
 def test_margins_through_python_control_match_the_frequency_group():
     p = rtobjax.RIGID.params("soft", K_p=400.0)
     T, L = rtobjax.to_control("rigid", p)

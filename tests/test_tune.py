@@ -59,6 +59,7 @@ def tuned(tmp_path_factory):
     return load_tune(path), json.loads((d / "r.json").read_text()), out
 
 
+@pytest.mark.heavy
 def test_tuned_design_meets_every_constraint_in_every_case(tuned):
     spec, res, out = tuned
     assert res["feasible"] is True and "best feasible design" in out
@@ -74,7 +75,7 @@ def test_tuned_design_meets_every_constraint_in_every_case(tuned):
     assert res["converged"] >= 1 and 1 <= res["distinct_optima"] <= res["converged"]
 
 
-# the sweep engine's grids: ~70 s of compiles; the tuned design's constraints are checked by default above
+# the sweep engine's grids: ~70 s of compiles; the tuned design's constraints are checked above (heavy tier, CI)
 @pytest.mark.slow
 def test_equals_or_beats_the_dense_grid_and_its_refinement(tuned):
     spec, res, _ = tuned
@@ -89,7 +90,7 @@ def test_equals_or_beats_the_dense_grid_and_its_refinement(tuned):
     assert got >= fine.best_objective * (1 - RTOL_REFINE)
 
 
-# the sweep engine's grids: ~70 s of compiles; the tuned design's constraints are checked by default above
+# the sweep engine's grids: ~70 s of compiles; the tuned design's constraints are checked above (heavy tier, CI)
 @pytest.mark.slow
 def test_the_figure_map_equals_the_sweep_engine_grid(tuned):
     """The figure's design map (the tuner's own exact evaluation) against the
@@ -114,6 +115,7 @@ def test_the_figure_map_equals_the_sweep_engine_grid(tuned):
     assert got.best == ref.best or flips
 
 
+@pytest.mark.heavy
 def test_pareto_front_is_non_dominated(tuned):
     _spec, res, _ = tuned
     front = res["pareto"]

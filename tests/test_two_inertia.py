@@ -200,6 +200,7 @@ def report():
     return p, {k: v[:N] for k, v in out.items()}, g, {k: v[N:] for k, v in out.items()}
 
 
+@pytest.mark.heavy
 def test_analyze_against_numpy_eigenvalues(report):
     p, out, _, _ = report
     ev = _eigs(p)
@@ -265,6 +266,7 @@ def _abscissa(q, ks):
     return _eigs(_flat(q._replace(K_p=ks), len(ks))).real.max(axis=1)
 
 
+@pytest.mark.heavy
 def test_max_stable_K_p_by_scan_and_bisection(report):
     _, _, g, out = report
     got = out["max_stable_K_p"]
