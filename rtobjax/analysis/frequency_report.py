@@ -34,6 +34,7 @@ import jax.numpy as jnp
 from rtobjax.analysis.generic import char_poly, gain_polys_raw, output_numerators, pattern_holds, structural_zeros
 from rtobjax.loops.base import Loop
 from rtobjax.numerics.frequency import measures
+from rtobjax.numerics.fusion import fused
 from rtobjax.numerics.polynomial import routh
 
 __all__ = ["frequency_point", "KEYS"]
@@ -78,7 +79,11 @@ def frequency_point(p, loop: Loop, closed_form: bool = True) -> dict[str, jnp.nd
     # a structural zero of P (its constant term: an integrator at K = 0) stays 0
     P = structural_zeros(P0, Q, k)
     den = c / c[0]
-    (hat, env), m = measures(output_numerators(loop, q, c, (0, 1), closed_form), den, P, Q, k)
+    nums = output_numerators(loop, q, c, (0, 1), closed_form)
+    # every condition's polynomial and every later evaluation reads these:
+    # formed once, not once per consuming fusion (rtobjax.numerics.fusion)
+    nums, den, P, Q = fused((tuple(nums), den, P, Q))
+    (hat, env), m = measures(nums, den, P, Q, k)
     vals = {
         "force_bandwidth": env.bandwidth,
         "force_peak": _db(env.peak),

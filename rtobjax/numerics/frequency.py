@@ -50,6 +50,7 @@ import numpy as np
 from jax import lax
 
 from .bits import pow2
+from .fusion import fused
 from .polyroots import jw_crossing_poly, jw_crossings, raw_roots_of_rows, roots_of_rows
 from .xpoly import conv, deriv, even_odd, mag2, mag2_at, mag2_at2, polyval_d, sub, trim
 
@@ -197,6 +198,7 @@ def _max_ratio(num, den, lim, found):
     for i in range(1, GRID):
         up = fg[i] > best_g
         best_g, x_g = jnp.where(up, fg[i], best_g), jnp.where(up, xg[i], x_g)
+    best_g, x_g = fused((best_g, x_g))  # computed once (see below)
     step_g = float(xg[1] / xg[0])
     grid_lo, grid_hi = x_g / step_g, x_g * step_g
     x, ok = jnp.append(x, x_g), jnp.append(ok, best_g > -jnp.inf)
@@ -211,6 +213,12 @@ def _max_ratio(num, den, lim, found):
     # by bisection and Illinois false position on the accurately formed f'
     # (each value kept only where f rises)
     fc = jnp.where(ok & jnp.isfinite(f), f, -jnp.inf)
+    # each value below feeds several fusions; XLA's CPU backend gives each
+    # output of shared elementwise work its own fusion that recomputes it
+    # (rtobjax.numerics.fusion): without these fused() the Newton steps ran
+    # once per consumer, and the loop's body once per carried value (this
+    # function cost 2x, the frequency group 1.4x, BENCHMARKS.md)
+    x, fc, g = fused((x, fc, g))
     is_grid = jnp.arange(fc.shape[0]) == fc.shape[0] - 1
     if fc.shape[0] > REFINE:
         pick, rest = [], fc
@@ -253,8 +261,9 @@ def _max_ratio(num, den, lim, found):
         hi, ghi, glo = jnp.where(right, xm, hi), jnp.where(right, gm, ghi), jnp.where(right, 0.5 * glo, glo)
         lo, glo, ghi = jnp.where(right, lo, xm), jnp.where(right, glo, gm), jnp.where(right, ghi, 0.5 * ghi)
         take = use & inside & jnp.isfinite(fm) & (fm > f)
-        return lo, hi, glo, ghi, jnp.where(take, xm, x), jnp.where(take, fm, f)
+        return fused((lo, hi, glo, ghi, jnp.where(take, xm, x), jnp.where(take, fm, f)))
 
+    lo, hi, glo, ghi, x, f, use, inside = fused((lo, hi, glo, ghi, x, f, use, inside))
     x, f = lax.fori_loop(0, BISECT_STEPS + ILLINOIS_STEPS, step, (lo, hi, glo, ghi, x, f))[4:]
     # the first largest refined candidate, taken where it beats f(0) (ties keep 0)
     i = jnp.argmax(f)
@@ -283,7 +292,7 @@ def _crossings(terms, found):
         take = (dv != 0) & jnp.isfinite(dx) & (jnp.abs(dx) <= 0.5 * x)
         x = jnp.where(take, x - dx, x)
     v, _d, scale = g(x)
-    return x, ok & (jnp.abs(v) <= RESIDUAL_RTOL * scale)
+    return fused((x, ok & (jnp.abs(v) <= RESIDUAL_RTOL * scale)))  # the polish once for both
 
 
 def _solve_all(polys):
