@@ -165,8 +165,8 @@ def _filtered_points(n, seed=0):
     )
 
 
-# ~35 s of compile; the built-in loops are checked against numpy eigenvalues by default and in CI (above,
-# tests/test_two_inertia.py, tests/test_rigid_sensing.py)
+# ~35 s of compile; the built-in loops are checked against numpy eigenvalues by default (above) and in
+# CI's heavy tier (tests/test_two_inertia.py, tests/test_rigid_sensing.py)
 @pytest.mark.slow
 def test_eight_state_loop_against_numpy():
     p = _filtered_points(20_000)

@@ -216,8 +216,8 @@ def _max_ratio(num, den, lim, found):
     # each value below feeds several fusions; XLA's CPU backend gives each
     # output of shared elementwise work its own fusion that recomputes it
     # (rtobjax.numerics.fusion): without these fused() the Newton steps ran
-    # once per consumer, and the loop's body once per carried value (this
-    # function cost 2x, the frequency group 1.4x, BENCHMARKS.md)
+    # once per consumer, and the loop's body once per carried value
+    # (measured in BENCHMARKS.md, "Shared work formed once")
     x, fc, g = fused((x, fc, g))
     is_grid = jnp.arange(fc.shape[0]) == fc.shape[0] - 1
     if fc.shape[0] > REFINE:
@@ -228,7 +228,6 @@ def _max_ratio(num, den, lim, found):
             rest = jnp.where(jnp.arange(fc.shape[0]) == j, -jnp.inf, rest)
         idx = jnp.sort(jnp.stack(pick))
         x, fc, g, is_grid = x[idx], fc[idx], g[idx], is_grid[idx]
-    f, use = fc, fc > -jnp.inf
     # the bracket of a stationary point: where f rises at x (g > 0), from the
     # last of x (1 + BRACKET 2^k), k = 0, 1, ..., with g > 0 to the first with
     # g < 0 (x (1 - BRACKET) where that is k = 0, the symmetric bracket);
@@ -249,7 +248,7 @@ def _max_ratio(num, den, lim, found):
     lo = jnp.where(is_grid, grid_lo, jnp.where(rising, near, far))
     hi = jnp.where(is_grid, grid_hi, jnp.where(rising, far, near))
     glo, ghi = f_at(lo)[1], f_at(hi)[1]
-    inside = (glo > 0) & (ghi < 0)
+    use = (fc > -jnp.inf) & (glo > 0) & (ghi < 0)  # a candidate, and f' changes sign across its bracket
 
     def step(i, c):
         lo, hi, glo, ghi, x, f = c
@@ -260,10 +259,10 @@ def _max_ratio(num, den, lim, found):
         right = gm < 0  # the maximum lies left of xm
         hi, ghi, glo = jnp.where(right, xm, hi), jnp.where(right, gm, ghi), jnp.where(right, 0.5 * glo, glo)
         lo, glo, ghi = jnp.where(right, lo, xm), jnp.where(right, glo, gm), jnp.where(right, ghi, 0.5 * ghi)
-        take = use & inside & jnp.isfinite(fm) & (fm > f)
+        take = use & jnp.isfinite(fm) & (fm > f)
         return fused((lo, hi, glo, ghi, jnp.where(take, xm, x), jnp.where(take, fm, f)))
 
-    lo, hi, glo, ghi, x, f, use, inside = fused((lo, hi, glo, ghi, x, f, use, inside))
+    lo, hi, glo, ghi, x, f, use = fused((lo, hi, glo, ghi, x, fc, use))
     x, f = lax.fori_loop(0, BISECT_STEPS + ILLINOIS_STEPS, step, (lo, hi, glo, ghi, x, f))[4:]
     # the first largest refined candidate, taken where it beats f(0) (ties keep 0)
     i = jnp.argmax(f)
